@@ -1,0 +1,29 @@
+# quanser-im: `make run` trains/demos, `make test` runs the whole suite.
+# Both set up .venv/ first when it is missing or older than setup.py.
+PYTHON ?= python3
+VENV := .venv
+STAMP := $(VENV)/.installed
+
+.PHONY: setup run test bench clean
+
+setup: $(STAMP)
+
+$(STAMP): setup.py setup.cfg package.xml
+	@test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/pip install --quiet --disable-pip-version-check -e '.[test]' 2>&1 | grep -v 'is ignored: it is neither' || true
+	@# editable installs skip data_files: the ament markers and lib/<pkg>/ executables
+	PYTHONWARNINGS=ignore $(VENV)/bin/python setup.py -q install_data --install-dir=$(VENV) >/dev/null 2>&1
+	@touch $(STAMP)
+
+run: $(STAMP)
+	$(VENV)/bin/ros2 run cartpole_sim demo
+
+test: $(STAMP)
+	$(VENV)/bin/python -m pytest -q test
+
+bench: $(STAMP)
+	$(VENV)/bin/python benchmarks/physics_speed.py
+	$(VENV)/bin/python benchmarks/sim_node_latency.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info

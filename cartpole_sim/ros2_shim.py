@@ -1,0 +1,84 @@
+"""The ``ros2`` command of the project's pip venv (DESIGN §2).
+
+No ros2cli exists on PyPI. When the real ros2cli is importable (a ROS 2 install) this
+hands over to it. Otherwise it implements ``ros2 run [--prefix P] PKG EXE [ARGS…]`` exactly
+like ros2run: the package prefix comes from the ament index, the executable from
+``<prefix>/lib/<pkg>/``, and the process is replaced by it. Other verbs get one clear line.
+"""
+import os
+import shlex
+import sys
+
+from cartpole_sim import ensure_ament_prefix_path
+
+USAGE = "usage: ros2 run [--prefix PREFIX] <package> <executable> [argv ...]"
+
+
+def _fail(message, code=1):
+    print(f"ros2: {message}", file=sys.stderr)
+    return code
+
+
+def package_executables(package):
+    """Names of the executables ``ros2 run <package>`` offers (as ros2run lists them)."""
+    from ament_index_python.packages import get_package_prefix
+    lib = os.path.join(get_package_prefix(package), "lib", package)
+    names = []
+    for root, _, files in os.walk(lib):
+        for name in files:
+            path = os.path.join(root, name)
+            if os.access(path, os.X_OK):
+                names.append(os.path.relpath(path, lib))
+    return sorted(names)
+
+
+def run(argv):
+    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+    prefix = []
+    if argv[:1] == ["--prefix"]:
+        if len(argv) < 2:
+            return _fail(USAGE, 2)
+        prefix, argv = shlex.split(argv[1]), argv[2:]
+    if len(argv) < 2 or argv[0].startswith("-"):
+        return _fail(USAGE, 2)
+    package, executable, args = argv[0], argv[1], argv[2:]
+    try:
+        package_prefix = get_package_prefix(package)
+    except (PackageNotFoundError, ValueError):
+        return _fail(f"package '{package}' not found (searched AMENT_PREFIX_PATH="
+                     f"{os.environ.get('AMENT_PREFIX_PATH', '')})")
+    available = package_executables(package)
+    if executable not in available:
+        listing = ", ".join(available) if available else "none"
+        return _fail(f"no executable '{executable}' in package '{package}'; "
+                     f"available: {listing}")
+    path = os.path.join(package_prefix, "lib", package, executable)
+    # Shebangs say `/usr/bin/env python3`: make that the venv's interpreter.
+    bin_dir = os.path.dirname(sys.executable)
+    os.environ["PATH"] = os.pathsep.join([bin_dir, os.environ.get("PATH", "")])
+    command = prefix + [path] + args
+    os.execvp(command[0], command)
+    return 0  # not reached
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    ensure_ament_prefix_path()
+    try:
+        from ros2cli.cli import main as ros2cli_main
+    except ImportError:
+        ros2cli_main = None
+    if ros2cli_main is not None:
+        sys.argv = ["ros2"] + argv
+        return ros2cli_main()
+    if not argv or argv[0] in ("-h", "--help"):
+        print(USAGE + "\n(this venv's ros2 implements only 'run'; install ROS 2 Jazzy for more)")
+        return 0 if argv else 2
+    if argv[0] != "run":
+        return _fail(f"'{argv[0]}' is not available: this pip venv has no ros2cli (it is not on "
+                     "PyPI) and implements only 'ros2 run'; use a ROS 2 Jazzy install for it", 2)
+    return run(argv[1:])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

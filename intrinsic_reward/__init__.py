@@ -1,0 +1,1 @@
+"""intrinsic_reward (quanser-im)."""

@@ -1,0 +1,1 @@
+"""rl_agent (quanser-im)."""

@@ -1,0 +1,87 @@
+"""One distribution installing the four ROS packages of quanser-im (DESIGN §2).
+
+Every ROS package gets an ament resource-index marker
+(``share/ament_index/resource_index/packages/<pkg>``) and its executables in
+``<prefix>/lib/<pkg>/``: exactly where ``ros2 run <pkg> <exe>`` looks, both in the
+project's pip venv and after ``colcon build`` in a ROS 2 Jazzy install.
+"""
+import os
+import stat
+
+from setuptools import find_packages, setup
+
+ROS_PACKAGES = ("cartpole_sim", "rl_agent", "intrinsic_reward", "hw_bridge")
+
+# ros2 run <package> <executable>  ->  python entry point "module:function".
+EXECUTABLES = {
+    "cartpole_sim": {
+        "sim": "cartpole_sim.sim_node:main",
+        "controller": "cartpole_sim.controller_node:main",
+        "demo": "cartpole_sim.demo:main",
+    },
+}
+
+PINNED_REQUIREMENTS = [
+    "ros-jazzy-rclpy==7.1.6",
+    "ros-jazzy-common-interfaces==5.3.6",
+    "ros-jazzy-rmw-fastrtps-cpp==8.4.3",
+    "torch==2.13.0",
+    "numpy==2.4.6",
+    "mcap==1.6.0",
+    "mcap-ros2-support==0.6.0",
+    "PyYAML==6.0.4",
+    "gymnasium==1.4.0",
+]
+
+GENERATED = os.path.join("build", "ros_executables")
+MARKERS = os.path.join("build", "ament_markers")
+
+
+def _write_executable(package, name, target):
+    module, function = target.split(":")
+    path = os.path.join(GENERATED, package, name)
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "w", encoding="utf-8") as handle:
+        handle.write(
+            "#!/usr/bin/env python3\n"
+            f'"""ros2 run {package} {name}"""\n'
+            "import sys\n\n"
+            f"from {module} import {function}\n\n"
+            'if __name__ == "__main__":\n'
+            f"    sys.exit({function}())\n"
+        )
+    os.chmod(path, os.stat(path).st_mode | stat.S_IXUSR | stat.S_IXGRP | stat.S_IXOTH)
+    return path
+
+
+def _marker(name):
+    os.makedirs(MARKERS, exist_ok=True)
+    path = os.path.join(MARKERS, name)
+    open(path, "w", encoding="utf-8").close()
+    return path
+
+
+def _data_files():
+    index = "share/ament_index/resource_index/packages"
+    files = [(index, [_marker(name) for name in ("quanser_im",) + ROS_PACKAGES]),
+             ("share/quanser_im", ["package.xml"])]
+    for package in ROS_PACKAGES:
+        executables = [_write_executable(package, name, target)
+                       for name, target in sorted(EXECUTABLES.get(package, {}).items())]
+        if executables:
+            files.append((f"lib/{package}", executables))
+    return files
+
+
+setup(
+    name="quanser_im",
+    version="0.1.0",
+    description="RL with intrinsic motivation on the Quanser cart-pole, over ROS 2",
+    packages=find_packages(include=[f"{p}*" for p in ROS_PACKAGES]),
+    python_requires=">=3.10",
+    install_requires=PINNED_REQUIREMENTS,
+    extras_require={"test": ["pytest==9.2.0"]},
+    data_files=_data_files(),
+    entry_points={"console_scripts": ["ros2=cartpole_sim.ros2_shim:main"]},
+    zip_safe=False,
+)
