@@ -146,12 +146,12 @@ def wrap_angle(theta):
     return (theta + math.pi) % TWO_PI - math.pi
 
 
-def cartpole_tick(x, theta, x_dot, theta_dot, voltage, p, trig=math):
-    """One semi-implicit Euler tick at dt = 1/500 s: v ← v + dt·a, then q ← q + dt·v."""
+def cartpole_tick(x, theta, x_dot, theta_dot, voltage, p, trig=math, dt=DT):
+    """One semi-implicit Euler tick (dt = 1/500 s): v ← v + dt·a, then q ← q + dt·v."""
     x_ddot, theta_ddot = cartpole_accelerations(theta, x_dot, theta_dot, voltage, p, trig)
-    x_dot = x_dot + DT * x_ddot
-    theta_dot = theta_dot + DT * theta_ddot
-    return x + DT * x_dot, wrap_angle(theta + DT * theta_dot), x_dot, theta_dot
+    x_dot = x_dot + dt * x_ddot
+    theta_dot = theta_dot + dt * theta_ddot
+    return x + dt * x_dot, wrap_angle(theta + dt * theta_dot), x_dot, theta_dot
 
 
 def cartpole_energy(theta, x_dot, theta_dot, p, trig=math):
