@@ -138,45 +138,77 @@ def cartpole_end(x, theta, theta_dot, fall_ends_episode):
     return end
 
 
+class LocalCartpolePlant(physics.CartpoleBatch):
+    """N in-process cart-poles behind the plant interface the task env drives (a remote
+    plant over ROS offers the same two calls): ``reset(indices, start)`` and
+    ``advance(voltage, ticks)``. Plant i draws its starts from its own generator ``seed + i``."""
+
+    def __init__(self, num_envs, seed=0, params=None):
+        super().__init__(num_envs, params)
+        self.rngs = [np.random.default_rng(seed + i) for i in range(num_envs)]
+
+    def reset(self, indices, start):
+        """New episodes for plants ``indices``; returns their (len, 4) initial states."""
+        for i in indices:
+            self.set_state(physics.reset_state(self.rngs[i], start, self.params), i)
+        return self.state[list(indices)]
+
+    def advance(self, voltage, ticks):
+        """Hold ``voltage`` (N,) for ``ticks`` ticks; returns the (ticks + 1, N, 4)
+        trajectory: the state before the first tick, then the state after every tick."""
+        trajectory = np.empty((ticks + 1, self.num_envs, 4))
+        trajectory[0] = self.state
+        for k in range(1, ticks + 1):
+            self.tick(voltage)
+            trajectory[k, :, 0], trajectory[k, :, 1] = self.x, self.theta
+            trajectory[k, :, 2], trajectory[k, :, 3] = self.x_dot, self.theta_dot
+        return trajectory
+
+
 class VecTaskEnv:
     """N independent episodes of one task, stepped together. No auto-reset: after an env
     reports ``terminated`` or ``truncated``, call :meth:`reset` with a mask for it.
 
     ``step(action)`` returns ``(obs, reward, terminated, truncated, info)`` with ``info``
     holding ``shadow_reward`` (the dense 1 − cos θ summed over the same ticks, thesis
-    figures 7.6 and C.2) and ``ticks`` (physics ticks executed this step per env).
+    figures 7.6 and C.2) and ``ticks`` (physics ticks that count this step per env: an
+    episode that ends within an action repeat ends at that tick).
+
+    Cart-pole tasks drive a ``plant`` (default :class:`LocalCartpolePlant`; any object with
+    its ``reset``/``advance``/``params`` works, e.g. sims reached over ROS).
     """
 
-    def __init__(self, task_id, num_envs=1, seed=0, model="quanser_v19", max_action=None):
+    def __init__(self, task_id, num_envs=1, seed=0, model="quanser_v19", max_action=None,
+                 plant=None):
         self.spec = get_task(task_id)
         self.num_envs = int(num_envs)
         self.max_action = float(self.spec.max_action if max_action is None else max_action)
-        self.rngs = [np.random.default_rng(seed + i) for i in range(self.num_envs)]
         self.elapsed = np.zeros(self.num_envs, dtype=np.int64)  # ticks (cart) / steps (pendulum)
         if self.spec.plant == "cartpole":
-            self.plant = physics.CartpoleBatch(self.num_envs,
-                                               physics.cartpole_params(model, self.spec.pole))
+            self.plant = plant or LocalCartpolePlant(
+                self.num_envs, seed, physics.cartpole_params(model, self.spec.pole))
+            self.state = np.zeros((self.num_envs, 4))
         else:
+            self.rngs = [np.random.default_rng(seed + i) for i in range(self.num_envs)]
             self.theta = np.zeros(self.num_envs)
             self.theta_dot = np.zeros(self.num_envs)
 
     # -- episode starts -------------------------------------------------------------------
     def reset(self, mask=None):
         """Start new episodes where ``mask`` is True (all when None); returns all obs."""
-        indices = range(self.num_envs) if mask is None else np.flatnonzero(mask)
-        for i in indices:
-            if self.spec.plant == "cartpole":
-                self.plant.set_state(physics.reset_state(self.rngs[i], self.spec.start,
-                                                         self.plant.params), i)
-            else:
+        indices = list(range(self.num_envs) if mask is None else np.flatnonzero(mask))
+        if self.spec.plant == "cartpole":
+            self.state[indices] = self.plant.reset(indices, self.spec.start)
+        else:
+            for i in indices:
                 self.theta[i] = self.rngs[i].uniform(-math.pi, math.pi)
                 self.theta_dot[i] = self.rngs[i].uniform(-1.0, 1.0)
-            self.elapsed[i] = 0
+        self.elapsed[indices] = 0
         return self.observation()
 
     def observation(self):
         if self.spec.plant == "cartpole":
-            return self.plant.observation()
+            return np.stack(physics.cartpole_observation(*self.state.T, np), axis=1)
         return np.stack([np.cos(self.theta), np.sin(self.theta), self.theta_dot], axis=1)
 
     def clip_action(self, action):
@@ -191,25 +223,25 @@ class VecTaskEnv:
         return self._step_cartpole(action)
 
     def _step_cartpole(self, action):
-        plant, spec = self.plant, self.spec
-        reward = np.zeros(self.num_envs)
-        shadow = np.zeros(self.num_envs)
-        ticks = np.zeros(self.num_envs, dtype=np.int64)
-        alive = np.ones(self.num_envs, dtype=bool)
-        terminated = np.zeros(self.num_envs, dtype=bool)
-        for _ in range(spec.action_repeat):
-            reward += np.where(alive, spec.reward(plant.theta, plant.theta_dot, action), 0.0)
-            shadow += np.where(alive, dense_reward(plant.theta, plant.theta_dot, action), 0.0)
-            frozen = None if alive.all() else plant.state
-            plant.tick(action)
-            if frozen is not None:  # an env that ended within this repeat keeps its last state
-                plant.set_state(np.where(alive[:, None], plant.state, frozen))
-            ticks += alive
-            self.elapsed += alive
-            ended = alive & cartpole_end(plant.x, plant.theta, plant.theta_dot,
-                                         spec.fall_ends_episode)
-            terminated |= ended
-            alive &= ~ended & (self.elapsed < HORIZON_TICKS)
+        """Action repeat: rewards from the pre-step state of every tick that counts, the end
+        rules on every post-tick state, truncation when the horizon is reached."""
+        spec, repeat = self.spec, self.spec.action_repeat
+        trajectory = self.plant.advance(action, repeat)
+        before, after = trajectory[:-1], trajectory[1:]             # (repeat, N, 4) each
+        ends = cartpole_end(after[..., 0], after[..., 1], after[..., 3], spec.fall_ends_episode)
+        tick_number = self.elapsed + np.arange(1, repeat + 1)[:, None]
+        stops = ends | (tick_number >= HORIZON_TICKS)
+        # a tick counts if no earlier tick of this repeat stopped the episode
+        counts = np.cumsum(stops, axis=0) - stops == 0
+        ticks = counts.sum(axis=0)
+        theta, theta_dot = before[..., 1], before[..., 3]
+        reward = np.where(counts, spec.reward(theta, theta_dot, action), 0.0).sum(axis=0)
+        shadow = np.where(counts, dense_reward(theta, theta_dot, action), 0.0).sum(axis=0)
+        last = ticks - 1
+        envs = np.arange(self.num_envs)
+        self.state = after[last, envs]
+        self.elapsed += ticks
+        terminated = ends[last, envs]
         truncated = ~terminated & (self.elapsed >= HORIZON_TICKS)
         return self.observation(), reward, terminated, truncated, {
             "shadow_reward": shadow, "ticks": ticks}

@@ -99,7 +99,7 @@ def test_termination_within_a_repeat_stops_the_ticks():
     expected, expected_state = _manual_ticks(state0, 5.0, ticks, tasks.dense_reward,
                                              env.plant.params)
     assert reward[0] == pytest.approx(expected, abs=1e-12)
-    assert tuple(env.plant.state[0]) == expected_state   # frozen at the terminal state
+    assert tuple(env.state[0]) == expected_state   # the episode ends at the terminal tick
     assert abs(expected_state[0]) > physics.SAFE_X_LIMIT
     assert info["ticks"][1] == 5
 
@@ -150,9 +150,9 @@ def test_reset_starts_and_per_env_seeds():
     single = tasks.VecTaskEnv("CartpoleStabShort-v0", num_envs=1, seed=103)
     np.testing.assert_array_equal(single.reset()[0], obs[3])
     # partial reset touches only the masked envs
-    before = stab.plant.state
+    before = stab.state.copy()
     stab.reset(mask=np.arange(8) == 2)
-    changed = np.any(stab.plant.state != before, axis=1)
+    changed = np.any(stab.state != before, axis=1)
     assert list(np.flatnonzero(changed)) == [2]
 
 

@@ -1,0 +1,62 @@
+"""Installation (issue 2, items 1–2): ament markers, lib/<pkg>/ executables, the ros2 shim."""
+import os
+import subprocess
+import sys
+
+import pytest
+
+from cartpole_sim import ros2_shim
+
+ROS2 = os.path.join(os.path.dirname(sys.executable), "ros2")
+ROS_PACKAGES = ("cartpole_sim", "rl_agent", "intrinsic_reward", "hw_bridge")
+
+
+def _ros2(*args):
+    env = {k: v for k, v in os.environ.items() if k != "AMENT_PREFIX_PATH"}  # the user sets nothing
+    return subprocess.run([ROS2, *args], capture_output=True, text=True, env=env, timeout=60)
+
+
+def test_every_ros_package_is_in_the_ament_index():
+    from ament_index_python.packages import get_package_prefix
+    for package in ROS_PACKAGES:
+        assert get_package_prefix(package) == sys.prefix
+
+
+def test_cartpole_sim_executables_are_where_ros2_run_looks():
+    assert {"sim", "controller", "demo"} <= set(ros2_shim.package_executables("cartpole_sim"))
+
+
+def test_bad_executable_lists_the_package_executables():
+    result = _ros2("run", "cartpole_sim", "simulator")
+    assert result.returncode == 1
+    assert "no executable 'simulator' in package 'cartpole_sim'" in result.stderr
+    assert "controller, demo, sim" in result.stderr
+
+
+def test_unknown_package_is_one_clear_line():
+    result = _ros2("run", "no_such_pkg", "x")
+    assert result.returncode == 1
+    assert result.stderr.strip().startswith("ros2: package 'no_such_pkg' not found")
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("verb", ["topic", "bag", "launch"])
+def test_other_verbs_answer_with_one_line(verb):
+    result = _ros2(verb, "list")
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "implements only 'ros2 run'" in lines[0]
+
+
+def test_usage_errors():
+    assert _ros2("run").returncode == 2
+    assert "usage: ros2 run" in _ros2("run", "cartpole_sim").stderr
+
+
+def test_run_passes_arguments_and_exit_code_through(tmp_path):
+    """`ros2 run` replaces itself with the executable: arguments and exit status pass through.
+    A bad parameter value makes the sim exit 2 with one line, no traceback."""
+    result = _ros2("run", "cartpole_sim", "sim", "--ros-args", "-p", "model:=v20")
+    assert result.returncode == 2, result.stderr
+    assert "Traceback" not in result.stderr
+    assert "quanser_v19" in result.stderr and "physical" in result.stderr
