@@ -1,0 +1,94 @@
+"""Start several processes, supervise them, stop them all cleanly (no ROS import).
+
+Children run in their own session, so a terminal's Ctrl-C reaches only the supervisor,
+which then stops every child in order: SIGINT, then SIGTERM, then SIGKILL, each after a
+grace period. A child killed with SIGKILL leaves Fast DDS shared-memory segments, which
+are cleaned up afterwards.
+"""
+import os
+import signal
+import subprocess
+import sys
+import time
+
+STOP_SIGNALS = ((signal.SIGINT, 5.0), (signal.SIGTERM, 3.0), (signal.SIGKILL, 2.0))
+
+
+def ros2_command(package, executable, *args):
+    """argv of ``ros2 run package executable args…`` with this environment's ``ros2``."""
+    ros2 = os.path.join(os.path.dirname(sys.executable), "ros2")
+    return [ros2 if os.path.exists(ros2) else "ros2", "run", package, executable, *args]
+
+
+def clean_shared_memory():
+    """Remove Fast DDS shared-memory segments whose owners are gone (``fastdds shm clean``)."""
+    fastdds = os.path.join(os.path.dirname(sys.executable), "fastdds")
+    try:
+        subprocess.run([fastdds if os.path.exists(fastdds) else "fastdds", "shm", "clean"],
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        pass
+
+
+class ProcessGroup:
+    """Named child processes that live and die together."""
+
+    def __init__(self, env=None):
+        self.env = dict(os.environ if env is None else env)
+        self.processes = {}
+
+    def start(self, name, argv):
+        self.processes[name] = subprocess.Popen(argv, env=self.env, start_new_session=True)
+        return self.processes[name]
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+    def wait(self, main, poll=0.1):
+        """Wait for ``main`` to finish and return its exit code; any other child exiting
+        first is a failure (exit code 1). Ctrl-C or SIGTERM stops everything (130/143)."""
+        received = []
+
+        def on_signal(signum, _frame):
+            received.append(signum)
+
+        previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            while not received:
+                code = self.processes[main].poll()
+                if code is not None:
+                    return code
+                for name, process in self.processes.items():
+                    if name != main and process.poll() is not None:
+                        print(f"[launch] {name} exited with code {process.returncode}; "
+                              "stopping the others", file=sys.stderr)
+                        return 1
+                time.sleep(poll)
+            print("[launch] interrupted: stopping all processes", file=sys.stderr)
+            return 128 + received[0]
+        finally:
+            for signum, handler in previous.items():
+                signal.signal(signum, handler)
+            self.stop()
+
+    def stop(self):
+        """Stop every child still running, escalating SIGINT → SIGTERM → SIGKILL."""
+        killed = False
+        for signum, grace in STOP_SIGNALS:
+            running = [p for p in self.processes.values() if p.poll() is None]
+            if not running:
+                break
+            for process in running:
+                try:
+                    os.killpg(process.pid, signum)
+                except ProcessLookupError:
+                    pass
+            killed = signum == signal.SIGKILL
+            deadline = time.monotonic() + grace
+            while time.monotonic() < deadline and any(p.poll() is None for p in running):
+                time.sleep(0.05)
+        if killed:
+            clean_shared_memory()

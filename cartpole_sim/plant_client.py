@@ -1,0 +1,141 @@
+"""The agent's side of the plant contract (DESIGN §3): N sims or bridges reached over ROS,
+driven together in lockstep behind the plant interface of :class:`tasks.VecTaskEnv`
+(``reset(indices, start)``, ``advance(voltage, ticks)``). The task logic (action repeat,
+rewards, end rules) stays in the task env: the same code scores local and remote plants.
+
+A plant that stops answering raises :class:`PlantTimeoutError` after ``timeout`` seconds.
+"""
+import time
+from collections import deque
+
+import numpy as np
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
+
+from cartpole_sim import node_tools
+
+
+class PlantTimeoutError(RuntimeError):
+    """A plant did not answer within the timeout."""
+
+
+class RemotePlants:
+    """Plants in ``namespaces`` (e.g. ``["/cartpole_0", "/cartpole_1"]``), driven in lockstep.
+
+    Commands to all plants go out together and their states are gathered together, so
+    inference can be batched across plants (thesis §6.1, as processes).
+    """
+
+    def __init__(self, node, executor, namespaces, timeout=10.0):
+        self.node, self.executor = node, executor
+        self.namespaces = [ns.rstrip("/") or "/" for ns in namespaces]
+        self.num_envs = len(self.namespaces)
+        self.timeout = float(timeout)
+        self.hold_steps = None
+        self.state = np.zeros((self.num_envs, 4))
+        self._inbox = [deque() for _ in self.namespaces]
+        self._command = Float64()
+        self._publishers = [node.create_publisher(Float64, f"{ns}/cmd_voltage",
+                                                  node_tools.LOCKSTEP_QOS)
+                            for ns in self.namespaces]
+        self._subscriptions = [
+            node.create_subscription(JointState, f"{ns}/joint_states",
+                                     lambda msg, inbox=inbox: inbox.append(msg),
+                                     node_tools.LOCKSTEP_QOS)
+            for ns, inbox in zip(self.namespaces, self._inbox)]
+        self._reset_clients = [node.create_client(Trigger, f"{ns}/reset")
+                               for ns in self.namespaces]
+        self._parameter_clients = None
+
+    # -- connection -----------------------------------------------------------------------
+    def _spin_until(self, done, what):
+        deadline = time.monotonic() + self.timeout
+        while not done():
+            if time.monotonic() > deadline:
+                raise PlantTimeoutError(f"{what}: no answer within {self.timeout:g} s "
+                                        "(is the sim or bridge running, in this ROS_DOMAIN_ID?)")
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def connect(self):
+        """Wait until every plant's topics and reset service are matched."""
+        for ns, client, publisher, subscription in zip(
+                self.namespaces, self._reset_clients, self._publishers, self._subscriptions):
+            self._spin_until(lambda: client.service_is_ready()
+                             and publisher.get_subscription_count() > 0
+                             and subscription.get_publisher_count() > 0,
+                             f"plant {ns}")
+        self._parameter_clients = [AsyncParameterClient(self.node, self._plant_node(ns))
+                                   for ns in self.namespaces]
+        return self
+
+    def _plant_node(self, namespace):
+        """Full name of the node in ``namespace`` that serves ``reset`` (sim or bridge)."""
+        for name, ns in self.node.get_node_names_and_namespaces():
+            if ns.rstrip("/") == namespace.rstrip("/"):
+                services = self.node.get_service_names_and_types_by_node(name, ns)
+                if any(service == f"{namespace}/reset" for service, _ in services):
+                    return f"{namespace}/{name}"
+        raise PlantTimeoutError(f"plant {namespace}: no node there serves {namespace}/reset")
+
+    def configure(self, initial_state, hold_steps):
+        """Set every plant's ``initial_state`` (the task's start) and ``hold_steps`` (the
+        action repeat), so one command returns one action's ticks."""
+        parameters = [Parameter("initial_state", value=initial_state),
+                      Parameter("hold_steps", value=int(hold_steps))]
+        futures = []
+        for ns, client in zip(self.namespaces, self._parameter_clients):
+            self._spin_until(lambda c=client: c.services_are_ready(), f"parameters of {ns}")
+            futures.append(client.set_parameters(parameters))
+        self._spin_until(lambda: all(f.done() for f in futures), "setting plant parameters")
+        for ns, future in zip(self.namespaces, futures):
+            for result in future.result().results:
+                if not result.successful:
+                    raise ValueError(f"plant {ns} refused its parameters: {result.reason}")
+        self.hold_steps = int(hold_steps)
+
+    # -- the plant interface of tasks.VecTaskEnv ------------------------------------------
+    def reset(self, indices, start=None):
+        """Reset plants ``indices``; returns their initial states (len, 4). ``start`` is
+        the plants' own ``initial_state`` (set by :meth:`configure`)."""
+        for i in indices:
+            self._inbox[i].clear()
+        futures = {i: self._reset_clients[i].call_async(Trigger.Request()) for i in indices}
+        self._spin_until(lambda: all(f.done() for f in futures.values()), "reset")
+        for i, future in futures.items():
+            if not future.result().success:
+                raise RuntimeError(f"plant {self.namespaces[i]} failed to reset: "
+                                   f"{future.result().message}")
+        self._spin_until(lambda: all(self._inbox[i] for i in indices),
+                         "initial state after reset")
+        for i in indices:
+            self.state[i] = node_tools.state_from_joint_state(self._inbox[i].popleft())
+        return self.state[list(indices)]
+
+    def advance(self, voltage, ticks):
+        """Send one command to every plant; returns the (ticks + 1, N, 4) trajectory."""
+        if ticks != self.hold_steps:
+            raise ValueError(f"plants hold each command for {self.hold_steps} ticks, "
+                             f"asked for {ticks}: call configure() first")
+        for publisher, value in zip(self._publishers, np.broadcast_to(voltage, self.num_envs)):
+            self._command.data = float(value)
+            publisher.publish(self._command)
+        self._spin_until(lambda: all(len(inbox) >= ticks for inbox in self._inbox),
+                         "state after command")
+        trajectory = np.empty((ticks + 1, self.num_envs, 4))
+        trajectory[0] = self.state
+        for i, inbox in enumerate(self._inbox):
+            for k in range(1, ticks + 1):
+                trajectory[k, i] = node_tools.state_from_joint_state(inbox.popleft())
+        self.state = trajectory[-1].copy()
+        return trajectory
+
+    def destroy(self):
+        for entity in self._publishers:
+            self.node.destroy_publisher(entity)
+        for entity in self._subscriptions:
+            self.node.destroy_subscription(entity)
+        for entity in self._reset_clients:
+            self.node.destroy_client(entity)
