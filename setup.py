@@ -5,6 +5,7 @@ Every ROS package gets an ament resource-index marker
 ``<prefix>/lib/<pkg>/``: exactly where ``ros2 run <pkg> <exe>`` looks, both in the
 project's pip venv and after ``colcon build`` in a ROS 2 Jazzy install.
 """
+import glob
 import os
 import stat
 
@@ -64,7 +65,8 @@ def _marker(name):
 def _data_files():
     index = "share/ament_index/resource_index/packages"
     files = [(index, [_marker(name) for name in ("quanser_im",) + ROS_PACKAGES]),
-             ("share/quanser_im", ["package.xml"])]
+             ("share/quanser_im", ["package.xml"]),
+             ("share/quanser_im/config", sorted(glob.glob("config/*.yaml")))]
     for package in ROS_PACKAGES:
         executables = [_write_executable(package, name, target)
                        for name, target in sorted(EXECUTABLES.get(package, {}).items())]

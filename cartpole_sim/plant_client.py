@@ -114,19 +114,22 @@ class RemotePlants:
             self.state[i] = node_tools.state_from_joint_state(self._inbox[i].popleft())
         return self.state[list(indices)]
 
-    def advance(self, voltage, ticks):
-        """Send one command to every plant; returns the (ticks + 1, N, 4) trajectory."""
+    def advance(self, voltage, ticks, active=None):
+        """Send one command to every (``active``) plant; returns the (ticks + 1, N, 4)
+        trajectory. Idle plants are not commanded: their rows repeat their last state."""
         if ticks != self.hold_steps:
             raise ValueError(f"plants hold each command for {self.hold_steps} ticks, "
                              f"asked for {ticks}: call configure() first")
-        for publisher, value in zip(self._publishers, np.broadcast_to(voltage, self.num_envs)):
-            self._command.data = float(value)
-            publisher.publish(self._command)
-        self._spin_until(lambda: all(len(inbox) >= ticks for inbox in self._inbox),
+        commanded = np.flatnonzero(np.ones(self.num_envs, bool) if active is None else active)
+        voltage = np.broadcast_to(voltage, self.num_envs)
+        for i in commanded:
+            self._command.data = float(voltage[i])
+            self._publishers[i].publish(self._command)
+        self._spin_until(lambda: all(len(self._inbox[i]) >= ticks for i in commanded),
                          "state after command")
-        trajectory = np.empty((ticks + 1, self.num_envs, 4))
-        trajectory[0] = self.state
-        for i, inbox in enumerate(self._inbox):
+        trajectory = np.repeat(self.state[None], ticks + 1, axis=0)
+        for i in commanded:
+            inbox = self._inbox[i]
             for k in range(1, ticks + 1):
                 trajectory[k, i] = node_tools.state_from_joint_state(inbox.popleft())
         self.state = trajectory[-1].copy()

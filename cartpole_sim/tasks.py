@@ -153,9 +153,10 @@ class LocalCartpolePlant(physics.CartpoleBatch):
             self.set_state(physics.reset_state(self.rngs[i], start, self.params), i)
         return self.state[list(indices)]
 
-    def advance(self, voltage, ticks):
+    def advance(self, voltage, ticks, active=None):
         """Hold ``voltage`` (N,) for ``ticks`` ticks; returns the (ticks + 1, N, 4)
-        trajectory: the state before the first tick, then the state after every tick."""
+        trajectory: the state before the first tick, then the state after every tick.
+        In-process plants all tick whatever ``active`` says (cheaper than masking)."""
         trajectory = np.empty((ticks + 1, self.num_envs, 4))
         trajectory[0] = self.state
         for k in range(1, ticks + 1):
@@ -216,17 +217,19 @@ class VecTaskEnv:
         return np.clip(action, -self.max_action, self.max_action)
 
     # -- stepping -------------------------------------------------------------------------
-    def step(self, action):
+    def step(self, action, active=None):
+        """One agent step of every env; ``active`` (N,) bool may tell the plant which envs
+        matter (idle remote plants are then not commanded; their results are meaningless)."""
         action = self.clip_action(action)
         if self.spec.plant == "pendulum":
             return self._step_pendulum(action)
-        return self._step_cartpole(action)
+        return self._step_cartpole(action, active)
 
-    def _step_cartpole(self, action):
+    def _step_cartpole(self, action, active):
         """Action repeat: rewards from the pre-step state of every tick that counts, the end
         rules on every post-tick state, truncation when the horizon is reached."""
         spec, repeat = self.spec, self.spec.action_repeat
-        trajectory = self.plant.advance(action, repeat)
+        trajectory = self.plant.advance(action, repeat, active)
         before, after = trajectory[:-1], trajectory[1:]             # (repeat, N, 4) each
         ends = cartpole_end(after[..., 0], after[..., 1], after[..., 3], spec.fall_ends_episode)
         tick_number = self.elapsed + np.arange(1, repeat + 1)[:, None]
