@@ -31,23 +31,23 @@ class RemotePlants:
 
     def __init__(self, node, executor, namespaces, timeout=10.0):
         self.node, self.executor = node, executor
-        self.namespaces = [ns.rstrip("/") or "/" for ns in namespaces]
+        self.namespaces = [node_tools.normalise_namespace(ns) for ns in namespaces]
         self.num_envs = len(self.namespaces)
         self.timeout = float(timeout)
         self.hold_steps = None
         self.state = np.zeros((self.num_envs, 4))
         self._inbox = [deque() for _ in self.namespaces]
-        self._command = Float64()
-        self._publishers = [node.create_publisher(Float64, f"{ns}/cmd_voltage",
-                                                  node_tools.LOCKSTEP_QOS)
-                            for ns in self.namespaces]
-        self._subscriptions = [
-            node.create_subscription(JointState, f"{ns}/joint_states",
-                                     lambda msg, inbox=inbox: inbox.append(msg),
-                                     node_tools.LOCKSTEP_QOS)
+        self._codec = node_tools.JointStateCdr()
+        self._publishers = [node.create_publisher(
+            Float64, node_tools.topic_name(ns, node_tools.CMD_VOLTAGE_TOPIC),
+            node_tools.COMMAND_QOS) for ns in self.namespaces]
+        self._subscriptions = [node.create_subscription(
+            JointState, node_tools.topic_name(ns, node_tools.JOINT_STATES_TOPIC),
+            inbox.append, node_tools.STATE_QOS, raw=True)     # raw CDR bytes, decoded lazily
             for ns, inbox in zip(self.namespaces, self._inbox)]
-        self._reset_clients = [node.create_client(Trigger, f"{ns}/reset")
-                               for ns in self.namespaces]
+        self._reset_clients = [node.create_client(
+            Trigger, node_tools.topic_name(ns, node_tools.RESET_SERVICE))
+            for ns in self.namespaces]
         self._parameter_clients = None
 
     # -- connection -----------------------------------------------------------------------
@@ -80,13 +80,16 @@ class RemotePlants:
                     return f"{namespace}/{name}"
         raise PlantTimeoutError(f"plant {namespace}: no node there serves {namespace}/reset")
 
-    def configure(self, initial_state, hold_steps):
+    def configure(self, initial_state, hold_steps, seed=None):
         """Set every plant's ``initial_state`` (the task's start) and ``hold_steps`` (the
-        action repeat), so one command returns one action's ticks."""
-        parameters = [Parameter("initial_state", value=initial_state),
-                      Parameter("hold_steps", value=int(hold_steps))]
+        action repeat), so one command returns one action's ticks; with ``seed``, plant i
+        is reseeded ``seed + i``: the episodes of in-process env i of the same seed."""
         futures = []
-        for ns, client in zip(self.namespaces, self._parameter_clients):
+        for i, (ns, client) in enumerate(zip(self.namespaces, self._parameter_clients)):
+            parameters = [Parameter("initial_state", value=initial_state),
+                          Parameter("hold_steps", value=int(hold_steps))]
+            if seed is not None:
+                parameters.append(Parameter("seed", value=int(seed) + i))
             self._spin_until(lambda c=client: c.services_are_ready(), f"parameters of {ns}")
             futures.append(client.set_parameters(parameters))
         self._spin_until(lambda: all(f.done() for f in futures), "setting plant parameters")
@@ -111,7 +114,7 @@ class RemotePlants:
         self._spin_until(lambda: all(self._inbox[i] for i in indices),
                          "initial state after reset")
         for i in indices:
-            self.state[i] = node_tools.state_from_joint_state(self._inbox[i].popleft())
+            self.state[i] = self._decode(self._inbox[i].popleft())
         return self.state[list(indices)]
 
     def advance(self, voltage, ticks, active=None):
@@ -123,17 +126,19 @@ class RemotePlants:
         commanded = np.flatnonzero(np.ones(self.num_envs, bool) if active is None else active)
         voltage = np.broadcast_to(voltage, self.num_envs)
         for i in commanded:
-            self._command.data = float(voltage[i])
-            self._publishers[i].publish(self._command)
+            self._publishers[i].publish(node_tools.pack_float64(float(voltage[i])))
         self._spin_until(lambda: all(len(self._inbox[i]) >= ticks for i in commanded),
                          "state after command")
         trajectory = np.repeat(self.state[None], ticks + 1, axis=0)
         for i in commanded:
             inbox = self._inbox[i]
             for k in range(1, ticks + 1):
-                trajectory[k, i] = node_tools.state_from_joint_state(inbox.popleft())
+                trajectory[k, i] = self._decode(inbox.popleft())
         self.state = trajectory[-1].copy()
         return trajectory
+
+    def _decode(self, data):
+        return self._codec.unpack(data)[1]
 
     def destroy(self):
         for entity in self._publishers:

@@ -207,6 +207,17 @@ class VecTaskEnv:
         self.elapsed[indices] = 0
         return self.observation()
 
+    def random_state(self):
+        """States of the in-process start generators (for checkpoints); None for remote
+        plants, whose generators live in their own processes."""
+        rngs = self.rngs if self.spec.plant == "pendulum" else getattr(self.plant, "rngs", None)
+        return None if rngs is None else [rng.bit_generator.state for rng in rngs]
+
+    def set_random_state(self, states):
+        rngs = self.rngs if self.spec.plant == "pendulum" else self.plant.rngs
+        for rng, state in zip(rngs, states):
+            rng.bit_generator.state = state
+
     def observation(self):
         if self.spec.plant == "cartpole":
             return np.stack(physics.cartpole_observation(*self.state.T, np), axis=1)

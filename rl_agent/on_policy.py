@@ -5,11 +5,15 @@ One epoch: roll out ``episodes_per_update`` whole episodes, compute GAE advantag
 algorithm's own step), then fit the value function ``train_v_iters`` times on the
 λ-returns with an L2 penalty ``l2_reg``.
 """
+import time
+
 import numpy as np
 import torch
 
 from rl_agent.advantages import gae
 from rl_agent.networks import GaussianPolicy, ValueFunction, gaussian_log_prob
+from rl_agent.rollout import collect_episodes
+from rl_agent.trainer import EpochResult
 
 
 class OnPolicyAgent:
@@ -41,6 +45,17 @@ class OnPolicyAgent:
     def act_deterministic(self, obs):
         mean, _ = self.policy(torch.as_tensor(obs, dtype=torch.float32))
         return np.clip(mean.numpy(), self.action_low, self.action_high)
+
+    # -- one epoch (thesis §6: collect episodes_per_update episodes, then update) -----------
+    def run_epoch(self, env):
+        start = time.perf_counter()
+        rollout = collect_episodes(env, self.act, self.config["episodes_per_update"])
+        collected = time.perf_counter()
+        figures = self.update(rollout)
+        return EpochResult(rollout.episode_returns, rollout.episode_shadow_returns,
+                           rollout.episode_lengths, rollout.samples,
+                           sample_time=collected - start,
+                           update_time=time.perf_counter() - collected, figures=figures)
 
     # -- learning -------------------------------------------------------------------------
     def advantages(self, rollout, rewards=None):
@@ -79,7 +94,7 @@ class OnPolicyAgent:
                           if name.endswith("weight"))
             (loss + self.config["l2_reg"] * penalty).backward()
             self.value_optimizer.step()
-        return float(loss)
+        return float(loss.detach())
 
     # -- checkpoints ----------------------------------------------------------------------
     def state_dict(self):

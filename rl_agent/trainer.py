@@ -1,0 +1,104 @@
+"""The algorithm-independent training loop (no ROS): epochs, metrics, checkpoints, resume,
+progress. Algorithms provide ``run_epoch(env) -> EpochResult`` and ``state_dict`` /
+``load_state_dict``; the env is a :class:`cartpole_sim.tasks.VecTaskEnv` whose plants are
+in-process or remote.
+"""
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rl_agent.run_dir import EPOCH_FIELDS
+
+
+@dataclass
+class EpochResult:
+    """What one epoch of any algorithm produced."""
+
+    episode_returns: np.ndarray
+    episode_shadow_returns: np.ndarray
+    episode_lengths: np.ndarray
+    samples: int
+    sample_time: float
+    update_time: float
+    intrinsic_time: float = 0.0
+    figures: dict = field(default_factory=dict)   # algorithm-specific (kl, losses, …)
+
+
+def format_duration(seconds):
+    seconds = int(round(seconds))
+    if seconds >= 3600:
+        return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m"
+    if seconds >= 60:
+        return f"{seconds // 60}m{seconds % 60:02d}s"
+    return f"{seconds}s"
+
+
+class Trainer:
+    """Runs ``epochs`` epochs of ``agent`` on ``env``, resuming from ``run_dir``."""
+
+    def __init__(self, agent, env, run_dir, epochs, progress=print, publish=None):
+        self.agent, self.env, self.run_dir = agent, env, run_dir
+        self.epochs = int(epochs)
+        self.progress = progress
+        self.publish = publish or (lambda row: None)
+        self.epoch = 0
+        self.total_samples = 0
+        self.wall_time = 0.0
+
+    def resume(self):
+        """Load the run directory's checkpoint, if any; returns the epoch to start at."""
+        state = self.run_dir.load_checkpoint()
+        if state is None:
+            return 0
+        self.agent.load_state_dict(state["agent"])
+        self.epoch, self.total_samples = int(state["epoch"]), int(state["total_samples"])
+        self.wall_time = float(state["wall_time"])
+        if state.get("env_random_state") is not None:
+            self.env.set_random_state(state["env_random_state"])
+        self.run_dir.truncate_metrics(self.epoch)
+        self.progress(f"resuming {self.run_dir.path} after epoch {self.epoch} "
+                      f"({self.total_samples} samples)")
+        return self.epoch
+
+    def checkpoint(self):
+        self.run_dir.save_checkpoint({
+            "agent": self.agent.state_dict(), "epoch": self.epoch,
+            "total_samples": self.total_samples, "wall_time": self.wall_time,
+            "env_random_state": self.env.random_state()})
+
+    def run(self):
+        """Train to ``epochs``; returns the metrics rows of this session."""
+        self.resume()
+        rows = []
+        session_start, session_epochs = time.monotonic(), 0
+        wall_at_start = self.wall_time
+        spec = self.env.spec
+        while self.epoch < self.epochs:
+            result = self.agent.run_epoch(self.env)
+            self.epoch += 1
+            session_epochs += 1
+            self.total_samples += result.samples
+            self.wall_time = wall_at_start + time.monotonic() - session_start
+            returns = result.episode_returns
+            row = dict(zip(EPOCH_FIELDS, (
+                self.epoch, len(returns), float(returns.mean()), float(returns.min()),
+                float(returns.max()), float(spec.fraction_of_max(returns.mean())),
+                float(result.episode_shadow_returns.mean()),
+                float(result.episode_lengths.mean()), int(result.samples),
+                self.total_samples, result.sample_time, result.update_time,
+                result.intrinsic_time, self.wall_time)))
+            row.update({k: float(v) for k, v in result.figures.items()})
+            self.run_dir.append_metrics(row)
+            self.checkpoint()
+            self.publish(row)
+            rows.append(row)
+            elapsed = time.monotonic() - session_start
+            eta = elapsed / session_epochs * (self.epochs - self.epoch)
+            rate = result.samples / max(result.sample_time + result.update_time
+                                        + result.intrinsic_time, 1e-9)
+            self.progress(f"epoch {self.epoch}/{self.epochs}  return {row['return_mean']:.1f} "
+                          f"({row['return_fraction']:.3f} of max)  samples {result.samples} "
+                          f"(total {self.total_samples})  {rate:,.0f} samples/s  "
+                          f"ETA {format_duration(eta)}")
+        return rows
