@@ -29,6 +29,7 @@ POLE_SPEED_LIMIT = 25.0    # rad/s
 NICE_LAMBDA_THETA_DOT = 0.1   # eq. 5.4
 NICE_LAMBDA_ACTION = 0.001    # eq. 5.4
 DENSE_MAX = 2.0            # max of 1 − cos θ per tick
+SCALAR_PATH_MAX_ENVS = 8   # up to this many in-process plants step on Python floats
 
 
 def distance_from_upright(theta):
@@ -156,9 +157,18 @@ class LocalCartpolePlant(physics.CartpoleBatch):
     def advance(self, voltage, ticks, active=None):
         """Hold ``voltage`` (N,) for ``ticks`` ticks; returns the (ticks + 1, N, 4)
         trajectory: the state before the first tick, then the state after every tick.
-        In-process plants all tick whatever ``active`` says (cheaper than masking)."""
+        In-process plants all tick whatever ``active`` says (cheaper than masking). Few
+        plants take the Python-float path (bit-identical, much faster at small N)."""
         trajectory = np.empty((ticks + 1, self.num_envs, 4))
         trajectory[0] = self.state
+        if self.num_envs <= SCALAR_PATH_MAX_ENVS:
+            voltage = np.broadcast_to(voltage, self.num_envs).tolist()
+            for i, state in enumerate(trajectory[0].tolist()):
+                for k in range(1, ticks + 1):
+                    state = physics.cartpole_tick(*state, voltage[i], self.params)
+                    trajectory[k, i] = state
+            self.set_state(trajectory[-1])
+            return trajectory
         for k in range(1, ticks + 1):
             self.tick(voltage)
             trajectory[k, :, 0], trajectory[k, :, 1] = self.x, self.theta

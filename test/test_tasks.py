@@ -168,3 +168,19 @@ def test_pendulum_task_matches_gym_equations():
     for _ in range(199):
         _, _, terminated, truncated, _ = env.step([0.0, 0.0])
     assert truncated.all() and not terminated.any()
+
+
+def test_scalar_and_batch_plant_paths_agree_bit_for_bit():
+    """Up to SCALAR_PATH_MAX_ENVS plants step on Python floats, more on arrays: env i of
+    a large env equals env i of a small one with the same seed."""
+    small = tasks.VecTaskEnv("CartpoleSwingShort-v0", num_envs=2, seed=5)
+    large = tasks.VecTaskEnv("CartpoleSwingShort-v0", num_envs=tasks.SCALAR_PATH_MAX_ENVS + 3,
+                             seed=5)
+    np.testing.assert_array_equal(small.reset(), large.reset()[:2])
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        action = rng.uniform(-5, 5, large.num_envs)
+        a = small.step(action[:2])
+        b = large.step(action)
+        np.testing.assert_array_equal(a[0], b[0][:2])
+        np.testing.assert_array_equal(a[1], b[1][:2])
