@@ -20,6 +20,10 @@ EXECUTABLES = {
         "controller": "cartpole_sim.controller_node:main",
         "demo": "cartpole_sim.demo:main",
     },
+    "rl_agent": {
+        "train": "rl_agent.train_node:main",
+        "run": "rl_agent.run_node:main",
+    },
 }
 
 PINNED_REQUIREMENTS = [

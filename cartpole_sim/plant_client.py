@@ -16,9 +16,10 @@ from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 from cartpole_sim import node_tools
+from cartpole_sim.job import JobError
 
 
-class PlantTimeoutError(RuntimeError):
+class PlantTimeoutError(JobError):
     """A plant did not answer within the timeout."""
 
 
@@ -43,7 +44,8 @@ class RemotePlants:
             node_tools.COMMAND_QOS) for ns in self.namespaces]
         self._subscriptions = [node.create_subscription(
             JointState, node_tools.topic_name(ns, node_tools.JOINT_STATES_TOPIC),
-            inbox.append, node_tools.STATE_QOS, raw=True)     # raw CDR bytes, decoded lazily
+            lambda data, inbox=inbox: inbox.append(data), node_tools.STATE_QOS,
+            raw=True)                                          # raw CDR bytes, decoded lazily
             for ns, inbox in zip(self.namespaces, self._inbox)]
         self._reset_clients = [node.create_client(
             Trigger, node_tools.topic_name(ns, node_tools.RESET_SERVICE))
@@ -72,13 +74,21 @@ class RemotePlants:
         return self
 
     def _plant_node(self, namespace):
-        """Full name of the node in ``namespace`` that serves ``reset`` (sim or bridge)."""
-        for name, ns in self.node.get_node_names_and_namespaces():
-            if ns.rstrip("/") == namespace.rstrip("/"):
-                services = self.node.get_service_names_and_types_by_node(name, ns)
-                if any(service == f"{namespace}/reset" for service, _ in services):
-                    return f"{namespace}/{name}"
-        raise PlantTimeoutError(f"plant {namespace}: no node there serves {namespace}/reset")
+        """Full name of the node in ``namespace`` that serves ``reset`` (sim or bridge),
+        once the ROS graph shows it."""
+        found = []
+
+        def lookup():
+            for name, ns in self.node.get_node_names_and_namespaces():
+                if ns == namespace and any(
+                        service == f"{namespace}/reset" for service, _ in
+                        self.node.get_service_names_and_types_by_node(name, ns)):
+                    found.append(f"{namespace}/{name}")
+                    return True
+            return False
+
+        self._spin_until(lookup, f"plant {namespace}: the node serving {namespace}/reset")
+        return found[0]
 
     def configure(self, initial_state, hold_steps, seed=None):
         """Set every plant's ``initial_state`` (the task's start) and ``hold_steps`` (the
@@ -96,7 +106,7 @@ class RemotePlants:
         for ns, future in zip(self.namespaces, futures):
             for result in future.result().results:
                 if not result.successful:
-                    raise ValueError(f"plant {ns} refused its parameters: {result.reason}")
+                    raise JobError(f"plant {ns} refused its parameters: {result.reason}")
         self.hold_steps = int(hold_steps)
 
     # -- the plant interface of tasks.VecTaskEnv ------------------------------------------
@@ -109,7 +119,7 @@ class RemotePlants:
         self._spin_until(lambda: all(f.done() for f in futures.values()), "reset")
         for i, future in futures.items():
             if not future.result().success:
-                raise RuntimeError(f"plant {self.namespaces[i]} failed to reset: "
+                raise JobError(f"plant {self.namespaces[i]} failed to reset: "
                                    f"{future.result().message}")
         self._spin_until(lambda: all(self._inbox[i] for i in indices),
                          "initial state after reset")
@@ -147,3 +157,34 @@ class RemotePlants:
             self.node.destroy_subscription(entity)
         for entity in self._reset_clients:
             self.node.destroy_client(entity)
+
+
+def parse_plants(value):
+    """Plant namespaces from a ROS string array or one comma-separated string."""
+    names = value.split(",") if isinstance(value, str) else list(value)
+    names = [n.strip() for n in names if n.strip()]
+    if not names:
+        raise node_tools.ParameterError("parameter 'plants' needs at least one namespace, "
+                                        "e.g. -p plants:=\"[/cartpole_0, /cartpole_1]\"")
+    try:
+        return [node_tools.normalise_namespace(n) for n in names]
+    except ValueError as error:
+        raise node_tools.ParameterError(f"invalid value for parameter 'plants': {error}") \
+            from None
+
+
+def make_task_env(task_id, plants, transport, seed, node=None, executor=None,
+                  model="quanser_v19", timeout=10.0):
+    """The task env over ``plants`` (namespaces): in-process when ``transport`` is
+    ``local`` (one env per plant name, same episodes for the same seed), else the plants
+    over ROS, connected and configured for the task (start, action repeat, seeds)."""
+    from cartpole_sim import tasks
+    spec = tasks.get_task(task_id)
+    if transport == "local":
+        return tasks.VecTaskEnv(task_id, len(plants), seed=seed, model=model)
+    if spec.plant != "cartpole":
+        raise node_tools.ParameterError(f"task {task_id} has no plant over ROS; use "
+                                        "-p transport:=local")
+    remote = RemotePlants(node, executor, plants, timeout).connect()
+    remote.configure(spec.start, spec.action_repeat, seed)
+    return tasks.VecTaskEnv(task_id, len(plants), plant=remote)

@@ -79,7 +79,7 @@ class OnPolicyAgent:
         figures = self.update_policy(obs, actions, old_log_probs,
                                      torch.as_tensor(normalised, dtype=torch.float32))
         figures["value_loss"] = self.fit_value(obs, torch.as_tensor(returns, dtype=torch.float32))
-        figures["policy_std"] = float(torch.exp(self.policy.log_std).mean())
+        figures["policy_std"] = float(torch.exp(self.policy.log_std.detach()).mean())
         return figures
 
     def update_policy(self, obs, actions, old_log_probs, advantages):

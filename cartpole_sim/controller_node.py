@@ -1,0 +1,65 @@
+"""``ros2 run cartpole_sim controller``: the classical swing-up + LQR controller driving a
+plant (sim or bridge) over ROS in lockstep, with progress, through the same task env the
+agents use (so its returns are the task's returns).
+
+Parameters: ``task`` (default ``CartpoleSwingShort-v0``), ``episodes`` (1), ``namespace``
+(the plant's, ``/cartpole``), ``seed`` (the plant is reseeded with it), ``model`` (the
+physics the controller's LQR is designed for), ``timeout`` (s), ``progress_period``
+(seconds of plant time between progress lines).
+"""
+import math
+
+from cartpole_sim import physics, tasks
+from cartpole_sim.controller import SwingUpBalanceController
+from cartpole_sim.job import run_job
+from cartpole_sim.node_tools import ParamSpec, declare_parameters
+from cartpole_sim.plant_client import make_task_env, parse_plants
+
+CARTPOLE_TASKS = tuple(t for t, spec in tasks.TASKS.items() if spec.plant == "cartpole")
+PARAMETERS = (
+    ParamSpec("task", "CartpoleSwingShort-v0", str, choices=CARTPOLE_TASKS),
+    ParamSpec("episodes", 1, int, minimum=1),
+    ParamSpec("namespace", "/cartpole", str),
+    ParamSpec("seed", 0, int, minimum=0),
+    ParamSpec("model", "quanser_v19", str, choices=physics.MODELS),
+    ParamSpec("timeout", 10.0, float, minimum=0.0, exclusive_minimum=True),
+    ParamSpec("progress_period", 2.0, float, minimum=0.0, exclusive_minimum=True),
+)
+
+
+def control(node, executor):
+    params = declare_parameters(node, PARAMETERS)
+    env = make_task_env(params["task"], parse_plants(params["namespace"]), "ros",
+                        params["seed"], node, executor, timeout=params["timeout"])
+    controller = SwingUpBalanceController(physics.cartpole_params(params["model"]))
+    progress_ticks = max(1, round(params["progress_period"] / physics.DT))
+    spec = env.spec
+    print(f"controller: {params['task']} on {params['namespace']}, "
+          f"{params['episodes']} episode(s)", flush=True)
+    for episode in range(1, params["episodes"] + 1):
+        controller.reset()
+        env.reset()
+        total = shadow = 0.0
+        next_report = progress_ticks
+        while True:
+            _, reward, terminated, truncated, info = env.step([controller.voltage(env.state[0])])
+            total += float(reward[0])
+            shadow += float(info["shadow_reward"][0])
+            ticks = int(env.elapsed[0])
+            if ticks >= next_report:
+                x, theta = env.state[0, 0], env.state[0, 1]
+                print(f"  t {ticks * physics.DT:5.1f} s  x {x:+.3f} m  "
+                      f"pole {math.degrees(tasks.distance_from_upright(theta)):5.1f} deg "
+                      f"from upright  {'balancing' if controller.balancing else 'swinging'}"
+                      f"  return {total:.0f}", flush=True)
+                next_report += progress_ticks
+            if terminated[0] or truncated[0]:
+                break
+        ending = "terminated" if terminated[0] else "time limit"
+        print(f"episode {episode}: return {total:.1f} ({spec.fraction_of_max(total):.3f} of max)"
+              f", shadow {shadow:.1f}, {ticks} ticks, {ending}", flush=True)
+    return 0
+
+
+def main(args=None):
+    return run_job(control, "controller", "controller", args)

@@ -1,0 +1,87 @@
+"""``ros2 run rl_agent run``: run a trained policy, deterministically, against a plant.
+
+    ros2 run rl_agent run --ros-args -p checkpoint:=runs/trpo -p episodes:=3
+
+``checkpoint`` is a run directory (or its ``checkpoint.pt``); the algorithm, config and
+task come from the run's ``run.json`` (``task`` may override it). ``plants``,
+``transport``, ``timeout``, ``seed``, ``model`` as for ``train``. Prints the return of
+every episode, raw and as a fraction of the task's maximum.
+"""
+import os
+
+import numpy as np
+import torch
+
+from cartpole_sim import physics, tasks
+from cartpole_sim.job import run_job
+from cartpole_sim.node_tools import ParamSpec, StartupError, declare_parameters
+from cartpole_sim.plant_client import make_task_env
+from rl_agent.algorithms import ALGORITHM_CLASSES
+from rl_agent.rollout import collect_episodes
+from rl_agent.run_dir import RunDir, RunDirError, load_checkpoint_file
+from rl_agent.train_node import TRANSPORTS, declare_plants
+
+PARAMETERS = (
+    ParamSpec("checkpoint", "", str, description="run directory or checkpoint.pt"),
+    ParamSpec("task", "", str, choices=("",) + tuple(tasks.TASKS),
+              description="'' = the task the run was trained on"),
+    ParamSpec("episodes", 1, int, minimum=1),
+    ParamSpec("seed", 0, int, minimum=0),
+    ParamSpec("transport", "ros", str, choices=TRANSPORTS),
+    ParamSpec("timeout", 10.0, float, minimum=0.0, exclusive_minimum=True),
+    ParamSpec("model", "quanser_v19", str, choices=physics.MODELS),
+)
+
+
+def load_agent(checkpoint):
+    """(agent, run description) from a run directory or its checkpoint file."""
+    if not checkpoint:
+        raise StartupError("parameter 'checkpoint' is required: a run directory written by "
+                           "'ros2 run rl_agent train' (or its checkpoint.pt)")
+    directory = checkpoint if os.path.isdir(checkpoint) else os.path.dirname(checkpoint)
+    run_dir = RunDir(directory)
+    path = checkpoint if os.path.isfile(checkpoint) else run_dir.checkpoint_file
+    if not os.path.exists(path) or not os.path.exists(run_dir.run_file):
+        raise StartupError(f"no checkpoint at {checkpoint!r} (expected {run_dir.checkpoint_file}"
+                           f" and {run_dir.run_file})")
+    try:
+        description = run_dir.read_description()
+        state = load_checkpoint_file(path)
+    except RunDirError as error:
+        raise StartupError(str(error)) from None
+    spec = tasks.get_task(description["task"])
+    agent = ALGORITHM_CLASSES[description["algo"]](description["config"],
+                                                   spec.observation_size, 1)
+    agent.load_state_dict(state["agent"])
+    return agent, description, int(state["epoch"])
+
+
+def run(node, executor):
+    params = declare_parameters(node, PARAMETERS)
+    plants = declare_plants(node)
+    torch.set_num_threads(1)
+    agent, description, epoch = load_agent(params["checkpoint"])
+    task = params["task"] or description["task"]
+    env = make_task_env(task, plants, params["transport"], params["seed"], node, executor,
+                        params["model"], params["timeout"])
+
+    def act(obs):
+        return agent.act_deterministic(obs), np.zeros(len(obs))
+
+    print(f"run: {description['algo']} after epoch {epoch} on {task}, "
+          f"{params['episodes']} episode(s)", flush=True)
+    rollout = collect_episodes(env, act, params["episodes"])
+    for i, (ret, shadow, length, terminated) in enumerate(zip(
+            rollout.episode_returns, rollout.episode_shadow_returns, rollout.episode_lengths,
+            rollout.episode_terminated), start=1):
+        ending = "terminated" if terminated else "time limit"
+        print(f"episode {i}: return {ret:.1f} ({env.spec.fraction_of_max(ret):.3f} of max), "
+              f"shadow {shadow:.1f}, {length} steps, {ending}", flush=True)
+    mean = rollout.episode_returns.mean()
+    print(f"run: mean return {mean:.1f} ({env.spec.fraction_of_max(mean):.3f} of max)",
+          flush=True)
+    return 0
+
+
+def main(args=None):
+    return run_job(run, "run", "run_policy", args)

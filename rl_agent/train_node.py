@@ -1,0 +1,126 @@
+"""``ros2 run rl_agent train``: train an agent on plants that live in other processes.
+
+    ros2 run rl_agent train --ros-args -p algo:=trpo -p task:=CartpoleStabShort-v0 \\
+        -p plants:="[/cartpole_0, /cartpole_1]" -p epochs:=400 -p out:=runs/trpo
+
+Parameters (DESIGN §3): ``algo``, ``task``, ``config`` (a config name from ``config/``
+or a YAML path; default the algorithm's thesis config), ``epochs`` (0: the config's
+``max_episodes``), ``seed``, ``plants`` (namespaces of running sims or bridges),
+``transport`` (``ros``, or ``local`` for the same number of in-process plants: same
+results for the same seed), ``out`` (run directory; an existing one is resumed),
+``timeout`` (s a plant may stay silent), ``threads`` (torch threads), ``model`` (physics
+of local plants). Any config key given as a parameter (``-p delta:=0.02``) overrides the
+file. Progress is printed per epoch and published on ``~/metrics/epoch``
+(Float64MultiArray, fields ``rl_agent.run_dir.EPOCH_FIELDS``).
+"""
+import os
+
+import torch
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from cartpole_sim import physics, tasks
+from cartpole_sim.job import JobError, run_job
+from cartpole_sim.node_tools import ParameterError, ParamSpec, StartupError, declare_parameters
+from cartpole_sim.plant_client import make_task_env, parse_plants
+from rl_agent import config as configs
+from rl_agent.algorithms import ALGORITHM_CLASSES
+from rl_agent.run_dir import EPOCH_FIELDS, RunDir, RunDirError
+from rl_agent.trainer import Trainer
+
+TRANSPORTS = ("ros", "local")
+
+PARAMETERS = (
+    ParamSpec("algo", "trpo", str, choices=tuple(ALGORITHM_CLASSES)),
+    ParamSpec("task", "CartpoleStabShort-v0", str, choices=tuple(tasks.TASKS)),
+    ParamSpec("config", "", str, description="config name or YAML path; '' = thesis default"),
+    ParamSpec("epochs", 0, int, minimum=0, description="0 = the config's max_episodes"),
+    ParamSpec("seed", 0, int, minimum=0),
+    ParamSpec("transport", "ros", str, choices=TRANSPORTS),
+    ParamSpec("out", "", str, description="run directory; '' = runs/<algo>-<task>-seed<seed>"),
+    ParamSpec("timeout", 10.0, float, minimum=0.0, exclusive_minimum=True),
+    ParamSpec("threads", 1, int, minimum=1, description="torch threads"),
+    ParamSpec("model", "quanser_v19", str, choices=physics.MODELS,
+              description="physics of local plants (transport:=local)"),
+)
+PLANTS_DEFAULT = ["/cartpole"]
+
+
+def declare_plants(node):
+    """The ``plants`` parameter: a string array or a comma-separated string."""
+    from rcl_interfaces.msg import ParameterDescriptor
+    value = node.declare_parameter("plants", PLANTS_DEFAULT,
+                                   ParameterDescriptor(dynamic_typing=True)).value
+    return parse_plants(value)
+
+
+def config_overrides(node, known):
+    """``-p key:=value`` parameters that are config keys; others are errors."""
+    overrides = {}
+    for name, parameter in getattr(node, "_parameter_overrides", {}).items():
+        if name in known or name == "use_sim_time" or name.startswith("qos_overrides."):
+            continue
+        if name not in configs.SCHEMA:
+            raise ParameterError(f"unknown parameter '{name}'; valid: {', '.join(sorted(known))}"
+                                 " or a config key (see config/*.yaml)")
+        overrides[name] = parameter.value
+    return overrides
+
+
+def load_config(algo, name, overrides):
+    try:
+        config = configs.load(name or configs.DEFAULT_CONFIGS[algo])
+        if overrides:
+            config = configs.override(config, overrides)
+    except configs.ConfigError as error:
+        raise StartupError(str(error)) from None
+    if config["algorithm"] != algo:
+        raise StartupError(f"config '{config['name']}' is for {config['algorithm']}, "
+                           f"not {algo}; choose a {algo} config or -p algo:={config['algorithm']}")
+    return config
+
+
+def epoch_message(row):
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=",".join(row), size=len(row), stride=len(row))]
+    msg.data = [float(v) for v in row.values()]
+    return msg
+
+
+def train(node, executor):
+    params = declare_parameters(node, PARAMETERS)
+    plants = declare_plants(node)
+    known = {spec.name for spec in PARAMETERS} | {"plants"}
+    config = load_config(params["algo"], params["config"], config_overrides(node, known))
+    torch.set_num_threads(params["threads"])
+    out = params["out"] or os.path.join(
+        "runs", f"{params['algo']}-{params['task']}-seed{params['seed']}")
+    epochs = params["epochs"] or config["max_episodes"]
+    run_dir = RunDir(out)
+    description = {"algo": params["algo"], "task": params["task"], "config": config,
+                   "seed": params["seed"], "transport": params["transport"],
+                   "plants": plants, "model": params["model"], "fields": list(EPOCH_FIELDS)}
+    try:
+        run_dir.describe(description)
+    except RunDirError as error:
+        raise JobError(str(error)) from None
+    env = make_task_env(params["task"], plants, params["transport"], params["seed"], node,
+                        executor, params["model"], params["timeout"])
+    agent = ALGORITHM_CLASSES[params["algo"]](config, env.spec.observation_size, 1,
+                                              seed=params["seed"])
+    publisher = node.create_publisher(Float64MultiArray, "~/metrics/epoch", 100)
+    print(f"train: {params['algo']} ({config['name']}) on {params['task']}, "
+          f"{len(plants)} plant(s) over {params['transport']}, {epochs} epochs, "
+          f"run directory {run_dir.path}", flush=True)
+    trainer = Trainer(agent, env, run_dir, epochs, progress=lambda line: print(line, flush=True),
+                      publish=lambda row: publisher.publish(epoch_message(row)))
+    try:
+        trainer.run()
+    except RunDirError as error:
+        raise JobError(str(error)) from None
+    print(f"train: done; checkpoint {run_dir.checkpoint_file}, metrics {run_dir.metrics_file}",
+          flush=True)
+    return 0
+
+
+def main(args=None):
+    return run_job(train, "train", "train", args)
