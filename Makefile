@@ -16,7 +16,7 @@ $(STAMP): setup.py setup.cfg package.xml
 	@touch $(STAMP)
 
 run: $(STAMP)
-	$(VENV)/bin/ros2 run cartpole_sim demo
+	$(VENV)/bin/ros2 run rl_agent system
 
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q test

@@ -23,6 +23,7 @@ EXECUTABLES = {
     "rl_agent": {
         "train": "rl_agent.train_node:main",
         "run": "rl_agent.run_node:main",
+        "system": "rl_agent.system:main",
     },
 }
 

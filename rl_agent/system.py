@@ -1,0 +1,83 @@
+"""``ros2 run rl_agent system``: the whole system in one command.
+
+    ros2 run rl_agent system --ros-args -p num_plants:=2 -p algo:=trpo -p epochs:=20
+
+Starts ``num_plants`` simulator processes (namespaces ``/cartpole_0 … /cartpole_{N-1}``)
+and the train node on them, supervises all of them, and stops all of them cleanly on
+Ctrl-C or when any one fails. Its own parameters: ``num_plants`` (2), ``sim_model``
+(``quanser_v19``). Every other ``-p name:=value`` goes to the train node (``algo``,
+``task``, ``epochs``, ``seed``, ``out``, config keys …); ``plants`` is set here.
+"""
+import sys
+
+from cartpole_sim import physics
+from cartpole_sim.launch import ProcessGroup, ros2_command
+
+OWN_PARAMETERS = {"num_plants": "2", "sim_model": "quanser_v19"}
+DEFAULT_TRAIN = {"algo": "trpo", "task": "CartpoleStabShort-v0", "epochs": "20"}
+USAGE = ("usage: ros2 run rl_agent system [--ros-args -p num_plants:=N -p sim_model:=M "
+         "-p <train parameter>:=value ...]")
+
+
+class UsageError(ValueError):
+    pass
+
+
+def parse_parameters(argv):
+    """{name: value} from ``--ros-args -p name:=value …``; anything else is a UsageError."""
+    if not argv:
+        return {}
+    if argv[0] != "--ros-args":
+        raise UsageError(f"unexpected argument {argv[0]!r}")
+    values, rest = {}, argv[1:]
+    while rest:
+        if rest[0] in ("-p", "--param") and len(rest) > 1 and ":=" in rest[1]:
+            name, value = rest[1].split(":=", 1)
+            values[name] = value
+            rest = rest[2:]
+        else:
+            raise UsageError(f"only '-p name:=value' parameters are understood, got {rest[0]!r}")
+    return values
+
+
+def commands(parameters):
+    """(sim argvs, train argv) for the given parameters."""
+    own = {k: parameters.pop(k, default) for k, default in OWN_PARAMETERS.items()}
+    try:
+        num_plants = int(own["num_plants"])
+    except ValueError:
+        num_plants = 0
+    if num_plants < 1:
+        raise UsageError(f"invalid value {own['num_plants']!r} for parameter 'num_plants'; "
+                         "valid values: an integer >= 1")
+    if own["sim_model"] not in physics.MODELS:
+        raise UsageError(f"invalid value {own['sim_model']!r} for parameter 'sim_model'; "
+                         f"valid values: {', '.join(physics.MODELS)}")
+    if "plants" in parameters:
+        raise UsageError("'plants' is set by the system command; use num_plants")
+    namespaces = [f"/cartpole_{i}" for i in range(num_plants)]
+    sims = [ros2_command("cartpole_sim", "sim", "--ros-args", "-r", f"__ns:={ns}",
+                         "-p", f"model:={own['sim_model']}") for ns in namespaces]
+    train_parameters = {**DEFAULT_TRAIN, **parameters, "plants": f"[{', '.join(namespaces)}]"}
+    train = ros2_command("rl_agent", "train", "--ros-args",
+                         *[arg for k, v in train_parameters.items() for arg in ("-p", f"{k}:={v}")])
+    return sims, train
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] in (["-h"], ["--help"]):
+        print(USAGE + "\n" + __doc__)
+        return 0
+    try:
+        sims, train = commands(parse_parameters(argv))
+    except UsageError as error:
+        print(f"system: error: {error}\n{USAGE}", file=sys.stderr)
+        return 2
+    with ProcessGroup() as group:
+        for i, argv_sim in enumerate(sims):
+            group.start(f"sim_{i}", argv_sim)
+        group.start("train", train)
+        code = group.wait("train")
+    print(f"system: finished with exit code {code}", flush=True)
+    return code
