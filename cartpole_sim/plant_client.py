@@ -54,12 +54,20 @@ class RemotePlants:
 
     # -- connection -----------------------------------------------------------------------
     def _spin_until(self, done, what):
+        """Spin until ``done()``; PlantTimeoutError naming ``what`` (a string, or a
+        callable giving one at that moment) after ``timeout`` seconds."""
         deadline = time.monotonic() + self.timeout
         while not done():
             if time.monotonic() > deadline:
+                what = what() if callable(what) else what
                 raise PlantTimeoutError(f"{what}: no answer within {self.timeout:g} s "
                                         "(is the sim or bridge running, in this ROS_DOMAIN_ID?)")
             self.executor.spin_once(timeout_sec=0.05)
+
+    def _silent(self, indices, expected):
+        """'plant /a, /b' of the plants in ``indices`` whose inbox holds < ``expected``."""
+        names = [self.namespaces[i] for i in indices if len(self._inbox[i]) < expected]
+        return f"plant{'s' if len(names) > 1 else ''} {', '.join(names)}"
 
     def connect(self):
         """Wait until every plant's topics and reset service are matched."""
@@ -116,13 +124,16 @@ class RemotePlants:
         for i in indices:
             self._inbox[i].clear()
         futures = {i: self._reset_clients[i].call_async(Trigger.Request()) for i in indices}
-        self._spin_until(lambda: all(f.done() for f in futures.values()), "reset")
+        self._spin_until(lambda: all(f.done() for f in futures.values()),
+                         lambda: "plants " + ", ".join(self.namespaces[i] for i, f in
+                                                       futures.items() if not f.done())
+                         + " (reset)")
         for i, future in futures.items():
             if not future.result().success:
                 raise JobError(f"plant {self.namespaces[i]} failed to reset: "
                                    f"{future.result().message}")
         self._spin_until(lambda: all(self._inbox[i] for i in indices),
-                         "initial state after reset")
+                         lambda: f"{self._silent(indices, 1)} (initial state after reset)")
         for i in indices:
             self.state[i] = self._decode(self._inbox[i].popleft())
         return self.state[list(indices)]
@@ -138,7 +149,7 @@ class RemotePlants:
         for i in commanded:
             self._publishers[i].publish(node_tools.pack_float64(float(voltage[i])))
         self._spin_until(lambda: all(len(self._inbox[i]) >= ticks for i in commanded),
-                         "state after command")
+                         lambda: f"{self._silent(commanded, ticks)} (states after a command)")
         trajectory = np.repeat(self.state[None], ticks + 1, axis=0)
         for i in commanded:
             inbox = self._inbox[i]

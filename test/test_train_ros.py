@@ -1,0 +1,96 @@
+"""Training over ROS (issue 3): sims in their own processes, the train and run nodes
+started through ``ros2 run``; ros and local transports agree; failures are clear errors;
+a killed run resumes."""
+import json
+import signal
+
+import pytest
+
+TRAIN_TIMEOUT = 240.0     # generous: 2 shared cores
+
+
+def _start_sims(ros_launch, count):
+    sims = [ros_launch("cartpole_sim", "sim", remaps={"__ns": f"/cartpole_{i}"},
+                       label=f"sim_{i}") for i in range(count)]
+    for sim in sims:
+        sim.wait_for_output(r"ready:")
+    return sims
+
+
+def _plants(count):
+    return "[" + ", ".join(f"/cartpole_{i}" for i in range(count)) + "]"
+
+
+def _metrics(out):
+    return [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+
+
+def _train(ros_launch, out, transport="ros", epochs=2, label="train", **params):
+    return ros_launch("rl_agent", "train", label=label, params={
+        "algo": "ppo", "task": "CartpoleStabShort-v0", "epochs": epochs, "seed": 3,
+        "plants": _plants(2), "transport": transport, "out": str(out),
+        "episodes_per_update": 4, "train_v_iters": 5, **params})
+
+
+def test_train_over_ros_then_run_the_checkpoint_and_match_local(ros_launch, tmp_path):
+    _start_sims(ros_launch, 2)
+    ros_out, local_out = tmp_path / "ros", tmp_path / "local"
+    train = _train(ros_launch, ros_out)
+    assert train.wait(TRAIN_TIMEOUT) == 0, train.output()
+    assert "epoch 2/2" in train.stdout() and "samples/s" in train.stdout()
+    local = _train(ros_launch, local_out, transport="local", label="train_local")
+    assert local.wait(TRAIN_TIMEOUT) == 0, local.output()
+    ros_rows, local_rows = _metrics(ros_out), _metrics(local_out)
+    assert [r["epoch"] for r in ros_rows] == [1, 2]
+    for key in ("return_mean", "shadow_return_mean", "samples", "episode_length_mean"):
+        assert [r[key] for r in ros_rows] == [r[key] for r in local_rows], key
+
+    run = ros_launch("rl_agent", "run", label="run", params={
+        "checkpoint": str(ros_out), "episodes": 2, "plants": _plants(1)})
+    assert run.wait(TRAIN_TIMEOUT) == 0, run.output()
+    assert run.stdout().count("episode ") == 2
+    assert "mean return" in run.stdout()
+
+
+def test_a_sim_killed_mid_epoch_gives_a_timeout_error(ros_launch, tmp_path):
+    sims = _start_sims(ros_launch, 2)
+    train = _train(ros_launch, tmp_path / "run", epochs=1000, timeout=3.0)
+    train.wait_for_output(r"epoch 1/1000", timeout=TRAIN_TIMEOUT)
+    sims[1].stop(signal.SIGKILL)
+    assert train.wait(60) == 1
+    error = train.stderr().strip().splitlines()[-1]
+    assert error.startswith("train: error: plant")
+    assert "/cartpole_1" in error and "no answer within 3 s" in error
+    assert "Traceback" not in train.output()
+
+
+def test_a_killed_train_resumes_from_its_run_directory(ros_launch, tmp_path):
+    _start_sims(ros_launch, 2)
+    out = tmp_path / "run"
+    first = _train(ros_launch, out, epochs=8, label="train_first")
+    first.wait_for_output(r"epoch 3/8", timeout=TRAIN_TIMEOUT)
+    first.stop(signal.SIGKILL)
+    done = len(_metrics(out))
+    assert 3 <= done < 8
+    second = _train(ros_launch, out, epochs=8, label="train_second")
+    assert second.wait(TRAIN_TIMEOUT) == 0, second.output()
+    assert f"resuming {out}" in second.stdout()
+    assert [r["epoch"] for r in _metrics(out)] == list(range(1, 9))
+    total = [r["total_samples"] for r in _metrics(out)]
+    assert total == sorted(total) and total[-1] == sum(r["samples"] for r in _metrics(out))
+
+
+@pytest.mark.parametrize("params, message", [
+    ({"algo": "sac"}, "valid values: trpo, ppo"),
+    ({"config": "ppoNope"}, "no config named 'ppoNope'"),
+    ({"config": "trpoSwingup"}, "is for trpo, not ppo"),
+    ({"delta_typo": 1.0}, "unknown parameter 'delta_typo'"),
+    ({"eps_ppo": "wide"}, "key 'eps_ppo' must be a number"),
+    ({"task": "Pendulum-v0"}, "use -p transport:=local"),
+])
+def test_bad_train_parameters_are_one_line_errors(ros_launch, tmp_path, params, message):
+    train = ros_launch("rl_agent", "train", params={"algo": "ppo", "out": str(tmp_path / "r"),
+                                                    **params})
+    assert train.wait(60) == 2
+    assert message in train.stderr() and "Traceback" not in train.stderr()
+    assert len(train.stderr().strip().splitlines()) == 1
