@@ -158,29 +158,37 @@ class SwingUpBalanceController:
 def run_episode(task_id, seed, model="quanser_v19", controller=None):
     """One episode of cart-pole task ``task_id`` in ``tasks.VecTaskEnv(task_id, 1, seed)``
     driven by ``controller`` (a fresh :class:`SwingUpBalanceController` for the env's plant
-    when None), which reads the true state ``env.plant.state[0]`` every step.
+    when None); see :func:`drive_episode` for the result."""
+    env = tasks.VecTaskEnv(task_id, 1, seed, model=model)
+    if env.spec.plant != "cartpole":
+        raise ValueError(f"{task_id} is not a cart-pole task")
+    return drive_episode(env, controller or SwingUpBalanceController(env.plant.params))
+
+
+def drive_episode(env, controller, on_step=None):
+    """One episode of a single-env cart-pole task env (in-process or plants over ROS),
+    the controller reading the true state ``env.state[0]`` every step; ``on_step(env,
+    episode_return)`` is called after each step (progress).
 
     Returns dict(return, fraction (of the task's max), shadow_return (dense 1 − cos θ),
     steps (agent steps), ticks (physics ticks), upright_tick (first tick at which the pole
     was within tasks.UPRIGHT_LIMIT of upright, None if never), terminated, truncated).
     """
-    env = tasks.VecTaskEnv(task_id, 1, seed, model=model)
-    if env.spec.plant != "cartpole":
-        raise ValueError(f"{task_id} is not a cart-pole task")
-    controller = controller or SwingUpBalanceController(env.plant.params)
     controller.reset()
     env.reset()
     episode_return = shadow_return = 0.0
     steps = 0
     upright_tick = None
     while True:
-        state = env.plant.state[0]
+        state = env.state[0]
         if upright_tick is None and tasks.distance_from_upright(state[1]) <= tasks.UPRIGHT_LIMIT:
             upright_tick = int(env.elapsed[0])
         _, reward, terminated, truncated, info = env.step([controller.voltage(state)])
         episode_return += float(reward[0])
         shadow_return += float(info["shadow_reward"][0])
         steps += 1
+        if on_step is not None:
+            on_step(env, episode_return)
         if terminated[0] or truncated[0]:
             break
     return {"return": episode_return, "fraction": float(env.spec.fraction_of_max(episode_return)),

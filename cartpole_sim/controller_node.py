@@ -10,7 +10,7 @@ physics the controller's LQR is designed for), ``timeout`` (s), ``progress_perio
 import math
 
 from cartpole_sim import physics, tasks
-from cartpole_sim.controller import SwingUpBalanceController
+from cartpole_sim.controller import SwingUpBalanceController, drive_episode
 from cartpole_sim.job import run_job
 from cartpole_sim.node_tools import ParamSpec, declare_parameters
 from cartpole_sim.plant_client import make_task_env, parse_plants
@@ -33,31 +33,26 @@ def control(node, executor):
                         params["seed"], node, executor, timeout=params["timeout"])
     controller = SwingUpBalanceController(physics.cartpole_params(params["model"]))
     progress_ticks = max(1, round(params["progress_period"] / physics.DT))
-    spec = env.spec
     print(f"controller: {params['task']} on {params['namespace']}, "
           f"{params['episodes']} episode(s)", flush=True)
     for episode in range(1, params["episodes"] + 1):
-        controller.reset()
-        env.reset()
-        total = shadow = 0.0
-        next_report = progress_ticks
-        while True:
-            _, reward, terminated, truncated, info = env.step([controller.voltage(env.state[0])])
-            total += float(reward[0])
-            shadow += float(info["shadow_reward"][0])
+        next_report = [progress_ticks]
+
+        def report(env, episode_return):
             ticks = int(env.elapsed[0])
-            if ticks >= next_report:
+            if ticks >= next_report[0]:
                 x, theta = env.state[0, 0], env.state[0, 1]
                 print(f"  t {ticks * physics.DT:5.1f} s  x {x:+.3f} m  "
                       f"pole {math.degrees(tasks.distance_from_upright(theta)):5.1f} deg "
                       f"from upright  {'balancing' if controller.balancing else 'swinging'}"
-                      f"  return {total:.0f}", flush=True)
-                next_report += progress_ticks
-            if terminated[0] or truncated[0]:
-                break
-        ending = "terminated" if terminated[0] else "time limit"
-        print(f"episode {episode}: return {total:.1f} ({spec.fraction_of_max(total):.3f} of max)"
-              f", shadow {shadow:.1f}, {ticks} ticks, {ending}", flush=True)
+                      f"  return {episode_return:.0f}", flush=True)
+                next_report[0] += progress_ticks
+
+        result = drive_episode(env, controller, report)
+        ending = "terminated" if result["terminated"] else "time limit"
+        print(f"episode {episode}: return {result['return']:.1f} ({result['fraction']:.3f} of "
+              f"max), shadow {result['shadow_return']:.1f}, {result['ticks']} ticks, {ending}",
+              flush=True)
     return 0
 
 
