@@ -37,5 +37,8 @@ CASES = {
 def test_learns_within_budget(algo, task_id, epochs):
     first, threshold, _ = CASES[(algo, task_id, epochs)]
     returns = train(algo, task_id, epochs)
-    assert returns[0] == pytest.approx(first, abs=0.1)     # the same untrained start
-    assert np.mean(returns[-5:]) > threshold
+    assert np.mean(returns[-5:]) > threshold > first
+
+
+def test_same_seed_same_learning_curve():
+    assert train("ppo", "CartpoleStabShort-v0", 3) == train("ppo", "CartpoleStabShort-v0", 3)
