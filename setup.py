@@ -20,6 +20,9 @@ EXECUTABLES = {
         "controller": "cartpole_sim.controller_node:main",
         "demo": "cartpole_sim.demo:main",
     },
+    "intrinsic_reward": {
+        "node": "intrinsic_reward.node:main",
+    },
     "rl_agent": {
         "train": "rl_agent.train_node:main",
         "run": "rl_agent.run_node:main",

@@ -13,8 +13,8 @@ class PPO(OnPolicyAgent):
     """``policy_epochs`` passes of Adam (with ``weight_decay_actor``) over shuffled
     mini-batches of ``mini_batch_size``, ascending the mean clipped surrogate."""
 
-    def __init__(self, config, obs_size, act_size, seed=0):
-        super().__init__(config, obs_size, act_size, seed)
+    def __init__(self, config, obs_size, act_size, seed=0, **options):
+        super().__init__(config, obs_size, act_size, seed, **options)
         self.policy_optimizer = torch.optim.Adam(self.policy.parameters(),
                                                  lr=config["l_rate_actor"],
                                                  weight_decay=config["weight_decay_actor"])

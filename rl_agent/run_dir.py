@@ -59,7 +59,7 @@ class RunDir:
         os.makedirs(self.path, exist_ok=True)
         if os.path.exists(self.run_file):
             existing = self.read_description()
-            for key in ("algo", "task", "config", "seed"):
+            for key in ("algo", "task", "config", "seed", "intrinsic"):
                 if existing.get(key) != description.get(key):
                     raise RunDirError(
                         f"{self.path} holds another run ({key} = {existing.get(key)!r}, this "

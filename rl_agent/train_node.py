@@ -8,8 +8,11 @@ or a YAML path; default the algorithm's thesis config), ``epochs`` (0: the confi
 ``max_episodes``), ``seed``, ``plants`` (namespaces of running sims or bridges),
 ``transport`` (``ros``, or ``local`` for the same number of in-process plants: same
 results for the same seed), ``out`` (run directory; an existing one is resumed),
-``timeout`` (s a plant may stay silent), ``threads`` (torch threads), ``model`` (physics
-of local plants). Any config key given as a parameter (``-p delta:=0.02``) overrides the
+``timeout`` (s a plant or the IM node may stay silent), ``threads`` (torch threads),
+``model`` (physics of local plants), ``intrinsic`` (``none`` | ``prediction_error`` |
+``surprisal``), ``intrinsic_scale`` (C), ``intrinsic_decay``, ``intrinsic_transport``
+(``ros``: the IM node, ``local``: in-process), ``intrinsic_normalise``,
+``intrinsic_value`` (``combined`` | ``separate``, TRPO/PPO). Any config key given as a parameter (``-p delta:=0.02``) overrides the
 file. Progress is printed per epoch and published on ``~/metrics/epoch``
 (Float64MultiArray, fields ``rl_agent.run_dir.EPOCH_FIELDS``).
 """
@@ -24,10 +27,12 @@ from cartpole_sim.node_tools import ParameterError, ParamSpec, StartupError, dec
 from cartpole_sim.plant_client import make_task_env, parse_plants
 from rl_agent import config as configs
 from rl_agent.algorithms import ALGORITHM_CLASSES
+from rl_agent.intrinsic import INTRINSIC_CHOICES, LocalIntrinsic
 from rl_agent.run_dir import EPOCH_FIELDS, RunDir, RunDirError
 from rl_agent.trainer import Trainer
 
 TRANSPORTS = ("ros", "local")
+ON_POLICY_ALGORITHMS = ("trpo", "ppo")
 
 PARAMETERS = (
     ParamSpec("algo", "trpo", str, choices=tuple(ALGORITHM_CLASSES)),
@@ -41,6 +46,17 @@ PARAMETERS = (
     ParamSpec("threads", 1, int, minimum=1, description="torch threads"),
     ParamSpec("model", "quanser_v19", str, choices=physics.MODELS,
               description="physics of local plants (transport:=local)"),
+    ParamSpec("intrinsic", "none", str, choices=INTRINSIC_CHOICES),
+    ParamSpec("intrinsic_scale", 0.5, float, minimum=0.0, description="C of eq. 4.1"),
+    ParamSpec("intrinsic_decay", 1.0, float, minimum=0.0, maximum=1.0,
+              description="C is multiplied by this after every epoch (thesis §4.1)"),
+    ParamSpec("intrinsic_transport", "ros", str, choices=TRANSPORTS,
+              description="ros: the IM node; local: in-process, same rewards"),
+    ParamSpec("intrinsic_normalise", False, bool,
+              description="divide R_im by its running standard deviation"),
+    ParamSpec("intrinsic_value", "combined", str, choices=("combined", "separate"),
+              description="TRPO/PPO: one value function on R_aug, or one each for R_ex "
+                          "and R_im with advantages combined (thesis §3.3.3)"),
 )
 PLANTS_DEFAULT = ["/cartpole"]
 
@@ -86,6 +102,19 @@ def epoch_message(row):
     return msg
 
 
+def make_intrinsic(params, obs_size, node, executor):
+    """The intrinsic-reward source the parameters ask for (None for ``none``)."""
+    if params["intrinsic"] == "none":
+        return None
+    args = (params["intrinsic"], obs_size, 1)
+    kwargs = {"seed": params["seed"], "scale": params["intrinsic_scale"],
+              "decay": params["intrinsic_decay"], "normalise": params["intrinsic_normalise"]}
+    if params["intrinsic_transport"] == "local":
+        return LocalIntrinsic(*args, **kwargs)
+    from rl_agent.intrinsic_ros import RosIntrinsic
+    return RosIntrinsic(node, executor, *args, timeout=params["timeout"], **kwargs).connect()
+
+
 def train(node, executor):
     params = declare_parameters(node, PARAMETERS)
     plants = declare_plants(node)
@@ -98,15 +127,23 @@ def train(node, executor):
     run_dir = RunDir(out)
     description = {"algo": params["algo"], "task": params["task"], "config": config,
                    "seed": params["seed"], "transport": params["transport"],
-                   "plants": plants, "model": params["model"], "fields": list(EPOCH_FIELDS)}
+                   "plants": plants, "model": params["model"], "fields": list(EPOCH_FIELDS),
+                   "intrinsic": {k: params[k] for k in params if k.startswith("intrinsic")}}
     try:
         run_dir.describe(description)
     except RunDirError as error:
         raise JobError(str(error)) from None
     env = make_task_env(params["task"], plants, params["transport"], params["seed"], node,
                         executor, params["model"], params["timeout"])
+    intrinsic = make_intrinsic(params, env.spec.observation_size, node, executor)
+    options = {"intrinsic": intrinsic}
+    if params["intrinsic_value"] == "separate":
+        if params["algo"] not in ON_POLICY_ALGORITHMS or intrinsic is None:
+            raise StartupError("intrinsic_value:=separate needs an intrinsic method and "
+                               "algo trpo or ppo")
+        options["separate_intrinsic_value"] = True
     agent = ALGORITHM_CLASSES[params["algo"]](config, env.spec.observation_size, 1,
-                                              seed=params["seed"])
+                                              seed=params["seed"], **options)
     publisher = node.create_publisher(Float64MultiArray, "~/metrics/epoch", 100)
     print(f"train: {params['algo']} ({config['name']}) on {params['task']}, "
           f"{len(plants)} plant(s) over {params['transport']}, {epochs} epochs, "

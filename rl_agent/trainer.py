@@ -74,7 +74,10 @@ class Trainer:
         session_start, session_epochs = time.monotonic(), 0
         wall_at_start = self.wall_time
         spec = self.env.spec
+        intrinsic = getattr(self.agent, "intrinsic", None)
         while self.epoch < self.epochs:
+            if intrinsic is not None:
+                intrinsic.set_epoch(self.epoch)
             result = self.agent.run_epoch(self.env)
             self.epoch += 1
             session_epochs += 1

@@ -1,0 +1,207 @@
+"""The thesis's intrinsic rewards (chapter 4), one interface, no ROS.
+
+``method.rewards(obs, actions, next_obs) -> r_im`` computes the intrinsic reward of every
+transition of a batch in one batched forward pass and then learns from the batch, so a
+method improves as it sees more of the system. Both learn a forward model
+Φ(s, a) → s′ (:class:`ForwardModel`).
+
+- :class:`PredictionError` (eq. 4.2): R_im = (1/N_s) Σ clip(s′_Φ − s′, −1, 1)², minus the
+  batch minimum, so the least surprising transition gets exactly 0 and none is negative.
+- :class:`Surprisal` (eq. 4.3–4.4): P_Φ(s′|s, a) = N(Φ(s, a), σ_Φ) with σ_Φ learned;
+  R_im = log P_Φ′(s′|s, a) − log P_Φ(s′|s, a) across the model update on this batch
+  (Φ before, Φ′ after). Eq. 4.4's constant C is the C of eq. 4.1, applied once when the
+  rewards are combined (:func:`combine`).
+"""
+import math
+
+import numpy as np
+import torch
+from torch import nn
+
+from intrinsic_reward.nets import mlp
+
+METHODS = ("prediction_error", "surprisal")
+DEFAULTS = {"hidden": (64, 64), "activation": "ReLU", "lr": 1e-3, "model_epochs": 1,
+            "mini_batch_size": 256}
+
+
+class ForwardModel(nn.Module):
+    """Φ(s, a) → s′, as s + f(s, a) (predicting the change learns far faster; the model is
+    still one of s′). With ``learn_std``, a learned per-dimension log σ_Φ (eq. 4.3)."""
+
+    def __init__(self, obs_size, act_size, hidden, activation, learn_std=False):
+        super().__init__()
+        self.net = mlp([obs_size + act_size, *hidden, obs_size], activation)
+        self.log_std = nn.Parameter(torch.zeros(obs_size)) if learn_std else None
+
+    def forward(self, obs, actions):
+        return obs + self.net(torch.cat([obs, actions], dim=-1))
+
+    def log_prob(self, obs, actions, next_obs):
+        """log N(s′; Φ(s, a), σ_Φ²), summed over the state dimensions."""
+        mean = self(obs, actions)
+        var = torch.exp(2.0 * self.log_std)
+        return (-(next_obs - mean) ** 2 / (2.0 * var) - self.log_std
+                - 0.5 * math.log(2.0 * math.pi)).sum(-1)
+
+
+class IntrinsicMethod:
+    """Shared part: the model, its optimiser and seeded mini-batch training."""
+
+    learn_std = False
+
+    def __init__(self, obs_size, act_size, seed=0, **options):
+        opts = {**DEFAULTS, **options}
+        self.options = opts
+        generator_seed = int(seed)
+        torch.manual_seed(generator_seed)
+        self.generator = torch.Generator().manual_seed(generator_seed)
+        self.model = ForwardModel(obs_size, act_size, opts["hidden"], opts["activation"],
+                                  self.learn_std)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=opts["lr"])
+
+    @staticmethod
+    def tensors(obs, actions, next_obs):
+        return tuple(torch.as_tensor(np.asarray(a, dtype=np.float32).reshape(len(a), -1))
+                     for a in (obs, actions, next_obs))
+
+    def learn(self, obs, actions, next_obs):
+        """``model_epochs`` passes of shuffled mini-batches over the batch."""
+        n, size = len(obs), self.options["mini_batch_size"]
+        for _ in range(self.options["model_epochs"]):
+            order = torch.randperm(n, generator=self.generator)
+            for start in range(0, n, size):
+                index = order[start:start + size]
+                self.optimizer.zero_grad()
+                self.loss(obs[index], actions[index], next_obs[index]).backward()
+                self.optimizer.step()
+
+    def rewards(self, obs, actions, next_obs):
+        raise NotImplementedError
+
+    def loss(self, obs, actions, next_obs):
+        raise NotImplementedError
+
+    def state_dict(self):
+        return {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "generator": self.generator.get_state()}
+
+    def load_state_dict(self, state):
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.generator.set_state(state["generator"])
+
+
+def clipped_squared_error(prediction, target):
+    """Per-sample mean over state dimensions of clip(s′_Φ − s′, −1, 1)²   (eq. 4.2)."""
+    return torch.clamp(prediction - target, -1.0, 1.0).pow(2).mean(-1)
+
+
+class PredictionError(IntrinsicMethod):
+    """Eq. 4.2 with the batch-minimum baseline. The model is trained on the same clipped
+    error (the thesis's "mean squared error clamped to [0, 1]"), as a Huber loss so that
+    large errors still give a gradient."""
+
+    def rewards(self, obs, actions, next_obs):
+        obs, actions, next_obs = self.tensors(obs, actions, next_obs)
+        with torch.no_grad():
+            error = clipped_squared_error(self.model(obs, actions), next_obs)
+        self.learn(obs, actions, next_obs)
+        return (error - error.min()).double().numpy()
+
+    def loss(self, obs, actions, next_obs):
+        return nn.functional.huber_loss(self.model(obs, actions), next_obs, delta=1.0)
+
+
+class Surprisal(IntrinsicMethod):
+    """Eq. 4.3–4.4: the model's log-likelihood gain on each transition across one update."""
+
+    learn_std = True
+
+    def rewards(self, obs, actions, next_obs):
+        obs, actions, next_obs = self.tensors(obs, actions, next_obs)
+        with torch.no_grad():
+            before = self.model.log_prob(obs, actions, next_obs)
+        self.learn(obs, actions, next_obs)
+        with torch.no_grad():
+            after = self.model.log_prob(obs, actions, next_obs)
+        return (after - before).double().numpy()
+
+    def loss(self, obs, actions, next_obs):
+        """Negative log-likelihood of N(Φ(s, a), σ_Φ)."""
+        return -self.model.log_prob(obs, actions, next_obs).mean()
+
+
+METHOD_CLASSES = {"prediction_error": PredictionError, "surprisal": Surprisal}
+
+
+def make_method(name, obs_size, act_size, seed=0, **options):
+    if name not in METHOD_CLASSES:
+        raise ValueError(f"invalid intrinsic method {name!r}; valid values: {', '.join(METHODS)}")
+    return METHOD_CLASSES[name](obs_size, act_size, seed, **options)
+
+
+class RunningNormaliser:
+    """Divides R_im by the running standard deviation of every R_im seen so far
+    (Welford's algorithm; beyond the thesis, optional)."""
+
+    def __init__(self):
+        self.count, self.mean, self.m2 = 0, 0.0, 0.0
+
+    def __call__(self, values):
+        values = np.asarray(values, dtype=np.float64)
+        for_batch = len(values)
+        if for_batch:
+            batch_mean = float(values.mean())
+            batch_m2 = float(((values - batch_mean) ** 2).sum())
+            total = self.count + for_batch
+            delta = batch_mean - self.mean
+            self.mean += delta * for_batch / total
+            self.m2 += batch_m2 + delta * delta * self.count * for_batch / total
+            self.count = total
+        std = math.sqrt(self.m2 / self.count) if self.count > 1 else 1.0
+        return values / (std if std > 1e-8 else 1.0)
+
+    def state(self):
+        return [self.count, self.mean, self.m2]
+
+    def load(self, state):
+        self.count, self.mean, self.m2 = int(state[0]), float(state[1]), float(state[2])
+
+
+def scale_at(scale, decay, epoch):
+    """C after ``epoch`` epochs of decay (thesis §4.1: reduce C over time), C·decay^epoch."""
+    return scale * decay ** epoch
+
+
+def combine(r_ex, r_im, scale):
+    """R = R_ex + C · R_im   (eq. 4.1)."""
+    return np.asarray(r_ex, dtype=np.float64) + scale * np.asarray(r_im, dtype=np.float64)
+
+
+class IntrinsicRewarder:
+    """The whole pipeline for one agent, the same in the IM node and in-process: the
+    method's R_im, optional running normalisation, then eq. 4.1 with the batch's C."""
+
+    def __init__(self, method, obs_size, act_size, seed=0, normalise=False, **options):
+        self.method_name = method
+        self.method = make_method(method, obs_size, act_size, seed, **options)
+        self.normaliser = RunningNormaliser() if normalise else None
+
+    def __call__(self, obs, actions, next_obs, r_ex, scale):
+        """(r_im, r_aug) of one batch of transitions."""
+        r_im = self.method.rewards(obs, actions, next_obs)
+        if self.normaliser is not None:
+            r_im = self.normaliser(r_im)
+        return r_im, combine(r_ex, r_im, scale)
+
+    def state_dict(self):
+        state = {"method": self.method.state_dict()}
+        if self.normaliser is not None:
+            state["normaliser"] = self.normaliser.state()
+        return state
+
+    def load_state_dict(self, state):
+        self.method.load_state_dict(state["method"])
+        if self.normaliser is not None:
+            self.normaliser.load(state["normaliser"])

@@ -1,0 +1,69 @@
+"""``ros2 run intrinsic_reward node``: intrinsic rewards as a service to an agent over ROS.
+
+    ros2 run intrinsic_reward node --ros-args -p method:=prediction_error -p agent:=/train
+
+Subscribes ``<agent>/transitions`` and answers every batch on ``<agent>/rewards`` with
+``[r_ex, r_im, r_aug]`` per row and the same batch id (layout: intrinsic_reward.protocol).
+Parameters: ``method`` (``prediction_error`` | ``surprisal``), ``scale`` (C of eq. 4.1
+for batches whose header leaves it to the node, i.e. sends a negative scale; the agents
+send their own, decayed C), ``agent`` (the agent's namespace, default ``/train``). A
+malformed batch (wrong width, NaN, another method than this node's) is answered with an
+error the agent reports, and logged; the node keeps running.
+"""
+from std_msgs.msg import Float64MultiArray
+
+from cartpole_sim import node_tools
+from cartpole_sim.node_tools import ParamSpec, declare_parameters
+from intrinsic_reward import protocol
+from intrinsic_reward.methods import METHODS, IntrinsicRewarder
+from rclpy.node import Node
+
+PARAMETERS = (
+    ParamSpec("method", "prediction_error", str, choices=METHODS, read_only=True),
+    ParamSpec("scale", 1.0, float, minimum=0.0, description="C of eq. 4.1 (see module doc)"),
+    ParamSpec("agent", "/train", str, read_only=True, description="the agent's namespace"),
+)
+QUEUE_DEPTH = 100
+
+
+class IntrinsicRewardNode(Node):
+    def __init__(self):
+        super().__init__("intrinsic_reward")
+        self.params = declare_parameters(self, PARAMETERS)
+        try:
+            agent = node_tools.normalise_namespace(self.params["agent"])
+        except ValueError as error:
+            raise node_tools.ParameterError(f"invalid value for parameter 'agent': {error}") \
+                from None
+        self.rewarder = None
+        self.rewarder_key = None
+        self.publisher = self.create_publisher(
+            Float64MultiArray, node_tools.topic_name(agent, "rewards"), QUEUE_DEPTH)
+        self.create_subscription(Float64MultiArray, node_tools.topic_name(agent, "transitions"),
+                                 self.on_transitions, QUEUE_DEPTH)
+        self.get_logger().info(f"ready: method={self.params['method']} agent={agent}")
+
+    def on_transitions(self, msg):
+        batch_id = protocol.batch_id_of(msg)
+        try:
+            batch = protocol.unpack_transitions(msg)
+            if batch["method"] != self.params["method"]:
+                raise protocol.ProtocolError(f"this node computes {self.params['method']}, the "
+                                             f"batch asks for {batch['method']}")
+            key = (batch["obs"].shape[1], batch["actions"].shape[1], batch["seed"],
+                   batch["normalise"])
+            if self.rewarder is None or batch["batch_id"] == 0 or key != self.rewarder_key:
+                self.rewarder = IntrinsicRewarder(self.params["method"], key[0], key[1],
+                                                  seed=key[2], normalise=key[3])
+                self.rewarder_key = key
+            scale = batch["scale"] if batch["scale"] >= 0 else self.params["scale"]
+            r_im, r_aug = self.rewarder(batch["obs"], batch["actions"], batch["next_obs"],
+                                        batch["r_ex"], scale)
+            self.publisher.publish(protocol.pack_rewards(batch_id, batch["r_ex"], r_im, r_aug))
+        except protocol.ProtocolError as error:
+            self.get_logger().warning(f"refused batch {batch_id}: {error}")
+            self.publisher.publish(protocol.pack_error(batch_id, str(error)))
+
+
+def main(args=None):
+    return node_tools.run_node(IntrinsicRewardNode, "intrinsic_reward", args)

@@ -1,0 +1,109 @@
+"""The agent ↔ IM-node messages (DESIGN §3), both std_msgs/Float64MultiArray.
+
+``<agent>/transitions`` (agent → IM): ``data = TRANSITIONS_HEADER values + rows``, each row
+``[obs (obs_size), action (act_size), next_obs (obs_size), r_ex]``. The header carries what
+makes the node's answer identical to the in-process computation: the method, the seed
+and normalisation of a fresh rewarder (the node starts one on batch 0 or when these
+change), and this batch's scale C (eq. 4.1, already decayed by the agent).
+
+``<agent>/rewards`` (IM → agent): ``data = [batch_id] + rows [r_ex, r_im, r_aug]``,
+``layout.dim[0].label == "rewards"``; for a batch the node cannot use,
+``layout.dim[0].label == "error: <why>"`` and no rows, so the agent reports it.
+"""
+import math
+
+import numpy as np
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from intrinsic_reward.methods import METHODS
+
+TRANSITIONS_HEADER = ("batch_id", "method", "obs_size", "act_size", "scale", "seed",
+                      "normalise")
+REWARD_COLUMNS = ("r_ex", "r_im", "r_aug")
+REWARDS_LABEL = "rewards"
+ERROR_PREFIX = "error: "
+
+
+class ProtocolError(ValueError):
+    """A malformed message; the text says what is wrong."""
+
+
+def pack_transitions(batch_id, method, obs, actions, next_obs, r_ex, scale, seed, normalise):
+    obs, actions, next_obs = (np.asarray(a, dtype=np.float64).reshape(len(a), -1)
+                              for a in (obs, actions, next_obs))
+    rows = np.column_stack([obs, actions, next_obs, np.asarray(r_ex, dtype=np.float64)])
+    header = [batch_id, METHODS.index(method), obs.shape[1], actions.shape[1], scale, seed,
+              float(bool(normalise))]
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label="transitions", size=len(rows),
+                                          stride=rows.size),
+                      MultiArrayDimension(label="row", size=rows.shape[1], stride=rows.shape[1])]
+    msg.data = np.concatenate([np.asarray(header, dtype=np.float64), rows.ravel()]).tolist()
+    return msg
+
+
+def _integer(value, name, low):
+    if not math.isfinite(value) or value != int(value) or value < low:
+        raise ProtocolError(f"header field {name} must be an integer >= {low}, got {value!r}")
+    return int(value)
+
+
+def unpack_transitions(msg):
+    """dict(batch_id, method, obs, actions, next_obs, r_ex, scale, seed, normalise)."""
+    data = np.asarray(msg.data, dtype=np.float64)
+    if len(data) < len(TRANSITIONS_HEADER):
+        raise ProtocolError(f"message of {len(data)} values is shorter than the header "
+                            f"({', '.join(TRANSITIONS_HEADER)})")
+    head = dict(zip(TRANSITIONS_HEADER, data[:len(TRANSITIONS_HEADER)]))
+    batch_id = _integer(head["batch_id"], "batch_id", 0)
+    method = _integer(head["method"], "method", 0)
+    if method >= len(METHODS):
+        raise ProtocolError(f"unknown method index {method}")
+    obs_size = _integer(head["obs_size"], "obs_size", 1)
+    act_size = _integer(head["act_size"], "act_size", 1)
+    seed = _integer(head["seed"], "seed", 0)
+    width = 2 * obs_size + act_size + 1
+    body = data[len(TRANSITIONS_HEADER):]
+    if len(body) == 0 or len(body) % width:
+        raise ProtocolError(f"{len(body)} values do not make rows of width {width} "
+                            f"(obs {obs_size} + action {act_size} + next obs {obs_size} + r_ex)")
+    if not np.all(np.isfinite(body)) or not math.isfinite(head["scale"]):
+        raise ProtocolError("the batch holds NaN or infinite values")
+    rows = body.reshape(-1, width)
+    return {"batch_id": batch_id, "method": METHODS[method], "obs": rows[:, :obs_size],
+            "actions": rows[:, obs_size:obs_size + act_size],
+            "next_obs": rows[:, obs_size + act_size:-1], "r_ex": rows[:, -1],
+            "scale": float(head["scale"]), "seed": seed, "normalise": bool(head["normalise"])}
+
+
+def batch_id_of(msg):
+    """The batch id of a transitions or rewards message (None when unreadable)."""
+    if len(msg.data) and math.isfinite(msg.data[0]) and msg.data[0] >= 0:
+        return int(msg.data[0])
+    return None
+
+
+def pack_rewards(batch_id, r_ex, r_im, r_aug):
+    rows = np.column_stack([r_ex, r_im, r_aug]).astype(np.float64)
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=REWARDS_LABEL, size=len(rows), stride=rows.size),
+                      MultiArrayDimension(label=",".join(REWARD_COLUMNS), size=3, stride=3)]
+    msg.data = [float(batch_id)] + rows.ravel().tolist()
+    return msg
+
+
+def pack_error(batch_id, message):
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=ERROR_PREFIX + message, size=0, stride=0)]
+    msg.data = [float(-1 if batch_id is None else batch_id)]
+    return msg
+
+
+def unpack_rewards(msg):
+    """(batch_id, r_ex, r_im, r_aug); ProtocolError carrying the node's error message."""
+    label = msg.layout.dim[0].label if msg.layout.dim else ""
+    if label.startswith(ERROR_PREFIX):
+        raise ProtocolError(label[len(ERROR_PREFIX):])
+    data = np.asarray(msg.data, dtype=np.float64)
+    rows = data[1:].reshape(-1, 3)
+    return int(data[0]), rows[:, 0], rows[:, 1], rows[:, 2]

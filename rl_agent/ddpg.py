@@ -1,0 +1,111 @@
+"""Deep Deterministic Policy Gradients (thesis §3.2.2, eq. 3.7–3.11), no ROS.
+
+Actor μ(s|θ^μ) with a tanh output in [-1, 1], scaled linearly to ``action_space`` volts
+(the task env then clips to its ±5 V); critic Q(s, a|θ^Q) on the state and the
+normalised action; target copies μ', Q' dragged behind by soft updates with
+τ = ``target_network_update_factor`` after every update; Ornstein–Uhlenbeck exploration
+(eq. 3.20, :class:`rl_agent.noise.OrnsteinUhlenbeck`, one process per plant, restarted at
+each episode) added in the normalised units and clipped to [-1, 1]. Updates every
+``steps_between_updates`` agent steps (counting: rl_agent/off_policy.py);
+``steps_between_frozen_network_updates`` has no effect here (soft updates only).
+"""
+import copy
+
+import numpy as np
+import torch
+from torch import nn
+
+from rl_agent.networks import mlp
+from rl_agent.noise import OrnsteinUhlenbeck
+from rl_agent.off_policy import OffPolicyAgent
+
+
+def ddpg_target(rewards, next_q_target, terminated, gamma):
+    """y_j = R_j if s_{j+1} is a true end, else R_j + γ Q'(s_{j+1}, μ'(s_{j+1}))   (eq. 3.8;
+    a time-limit truncation still bootstraps, the absorbing-state case of §3.2.2)."""
+    return rewards + gamma * (1.0 - terminated) * next_q_target
+
+
+def soft_update(target, source, tau):
+    """θ' ← τ θ + (1 − τ) θ'   (eq. 3.10 for Q', eq. 3.11 for μ')."""
+    with torch.no_grad():
+        for theta_target, theta in zip(target.parameters(), source.parameters()):
+            theta_target.lerp_(theta, tau)
+
+
+class Critic(nn.Module):
+    """Q(s, a|θ^Q): the state and the (normalised) action concatenated at the input."""
+
+    def __init__(self, obs_size, act_size, hidden, activation):
+        super().__init__()
+        self.net = mlp([obs_size + act_size, *hidden, 1], activation)
+
+    def forward(self, obs, actions):
+        return self.net(torch.cat([obs, actions], dim=1)).squeeze(1)
+
+
+class DDPG(OffPolicyAgent):
+    def __init__(self, config, obs_size, act_size=1, seed=0):
+        super().__init__(config, obs_size, seed, action_shape=(act_size,),
+                         action_dtype=np.float32)
+        hidden, activation = config["hidden_shape"], config["activation"]
+        self.actor = mlp([obs_size, *hidden, act_size], activation, output_activation="Tanh")
+        self.critic = Critic(obs_size, act_size, hidden, activation)
+        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(),
+                                                lr=config["l_rate_actor"])
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(),
+                                                 lr=config["l_rate_critic"])
+        self.noise = OrnsteinUhlenbeck(0, config["ou_theta"], config["ou_sigma"])
+        low, high = config["action_space"]
+        self.action_centre, self.action_half_range = (high + low) / 2.0, (high - low) / 2.0
+
+    def voltages(self, normalised):
+        """[-1, 1] → ``action_space`` (linear)."""
+        return self.action_centre + self.action_half_range * normalised
+
+    @torch.no_grad()
+    def mu(self, obs):
+        return self.actor(torch.as_tensor(obs, dtype=torch.float32)).double()
+
+    def explore(self, obs):
+        """a = clip(μ(s) + X_OU, −1, 1) per plant; stored normalised, sent as volts."""
+        noise = self.noise.sample(self.generator)[:, None]
+        actions = torch.clamp(self.mu(obs) + noise, -1.0, 1.0).numpy()
+        return actions, self.voltages(actions[:, 0])
+
+    def act_deterministic(self, obs):
+        """μ(s) in volts, (N, 1)."""
+        return self.voltages(self.mu(obs).numpy())
+
+    def start_episodes(self, mask):
+        if len(self.noise.x) != len(mask):
+            self.noise = OrnsteinUhlenbeck(len(mask), self.noise.theta, self.noise.sigma)
+        self.noise.reset(mask)
+
+    def update(self, batch, rewards):
+        cfg = self.config
+        with torch.no_grad():
+            next_q = self.critic_target(batch.next_obs, self.actor_target(batch.next_obs))
+            y = ddpg_target(rewards, next_q, batch.terminated, cfg["gamma"])
+        q = self.critic(batch.obs, batch.actions)
+        critic_loss = ((y - q) ** 2).mean()                                   # eq. 3.7
+        self.critic_optimizer.zero_grad()
+        critic_loss.backward()
+        self.critic_optimizer.step()
+        # eq. 3.9: ascend (1/N) Σ ∇_a Q(s, a)|_{a=μ(s)} ∇_θμ μ(s); autograd chains the two
+        actor_loss = -self.critic(batch.obs, self.actor(batch.obs)).mean()
+        self.actor_optimizer.zero_grad()
+        actor_loss.backward()
+        self.actor_optimizer.step()
+        tau = cfg["target_network_update_factor"]
+        soft_update(self.critic_target, self.critic, tau)
+        soft_update(self.actor_target, self.actor, tau)
+        return {"critic_loss": float(critic_loss.detach()),
+                "actor_loss": float(actor_loss.detach()), "q_mean": float(q.detach().mean())}
+
+    def modules(self):
+        return {"actor": self.actor, "critic": self.critic, "actor_target": self.actor_target,
+                "critic_target": self.critic_target, "actor_optimizer": self.actor_optimizer,
+                "critic_optimizer": self.critic_optimizer, "noise": self.noise}

@@ -1,0 +1,92 @@
+"""Deep Q-networks (thesis §3.2.1, eq. 3.6), no ROS.
+
+Q(s, ·; θ) over the config's discrete voltages (``actions``), ε-greedy exploration
+(eq. 3.19, :class:`rl_agent.noise.EpsilonGreedy`), a frozen target network Q̂(·; θ⁻)
+copied from Q every ``steps_between_frozen_network_updates`` agent steps, Adam on the
+``criterion`` loss every ``steps_between_updates`` steps (counting: rl_agent/off_policy.py).
+"""
+import copy
+
+import numpy as np
+import torch
+
+from rl_agent.networks import mlp
+from rl_agent.noise import EpsilonGreedy
+from rl_agent.off_policy import OffPolicyAgent
+
+
+def dqn_target(rewards, next_q_target, terminated, gamma, next_q_online=None):
+    """y_j = R_j if s_{j+1} is a true end, else R_j + γ max_a' Q̂(s_{j+1}, a'; θ⁻)   (eq. 3.6).
+
+    Only ``terminated`` (1.0 / 0.0) stops bootstrapping: a time-limit truncation does not
+    make s_{j+1} absorbing. With ``next_q_online`` (Q(s_{j+1}, ·; θ)), Double DQN: a' is
+    the online argmax, valued by the target network.
+    """
+    if next_q_online is None:
+        next_value = next_q_target.max(dim=1).values
+    else:
+        best = next_q_online.argmax(dim=1, keepdim=True)
+        next_value = next_q_target.gather(1, best).squeeze(1)
+    return rewards + gamma * (1.0 - terminated) * next_value
+
+
+def td_loss(q, y, criterion):
+    """Mean of (y − Q)² (``MSE``), or of clamp(y − Q, −1, 1)² (``clipped``, §3.2.1: the
+    error is clamped to [-1, 1] before squaring, so outliers give no gradient)."""
+    error = y - q
+    if criterion == "clipped":
+        error = error.clamp(-1.0, 1.0)
+    return (error ** 2).mean()
+
+
+class DQN(OffPolicyAgent):
+    def __init__(self, config, obs_size, act_size=1, seed=0):
+        super().__init__(config, obs_size, seed, action_shape=(), action_dtype=np.int64)
+        self.voltages = np.asarray(config["actions"], dtype=np.float64)
+        sizes = [obs_size, *config["hidden_shape"], len(self.voltages)]
+        self.q = mlp(sizes, config["activation"])
+        self.q_target = copy.deepcopy(self.q).requires_grad_(False)
+        self.optimizer = torch.optim.Adam(self.q.parameters(), lr=config["l_rate"])
+        self.exploration = EpsilonGreedy(config["epsilon"], config["epsilon_decay"],
+                                         config["epsilon_min"])
+
+    @torch.no_grad()
+    def greedy(self, obs):
+        return self.q(torch.as_tensor(obs, dtype=torch.float32)).argmax(dim=1)
+
+    def explore(self, obs):
+        index = self.exploration.select(self.greedy(obs), len(self.voltages), self.generator)
+        index = index.numpy()
+        return index, self.voltages[index]
+
+    def act_deterministic(self, obs):
+        """Greedy voltages (N, 1)."""
+        return self.voltages[self.greedy(obs).numpy()][:, None]
+
+    def update(self, batch, rewards):
+        cfg = self.config
+        with torch.no_grad():
+            online = self.q(batch.next_obs) if cfg["double_dqn"] else None
+            y = dqn_target(rewards, self.q_target(batch.next_obs), batch.terminated,
+                           cfg["gamma"], online)
+        q = self.q(batch.obs).gather(1, batch.actions[:, None]).squeeze(1)
+        loss = td_loss(q, y, cfg["criterion"])
+        self.optimizer.zero_grad()
+        loss.backward()
+        self.optimizer.step()
+        return {"loss": float(loss.detach()), "q_mean": float(q.detach().mean())}
+
+    def after_step(self):
+        """θ⁻ ← θ every ``steps_between_frozen_network_updates`` agent steps."""
+        if self.steps % self.config["steps_between_frozen_network_updates"] == 0:
+            self.q_target.load_state_dict(self.q.state_dict())
+
+    def episodes_finished(self, count):
+        self.exploration.episodes_finished(count)
+
+    def epoch_figures(self):
+        return {"epsilon": self.exploration.epsilon}
+
+    def modules(self):
+        return {"q": self.q, "q_target": self.q_target, "optimizer": self.optimizer,
+                "exploration": self.exploration}

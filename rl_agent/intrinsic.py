@@ -1,0 +1,57 @@
+"""The agent's side of intrinsic motivation (thesis chapter 4, DESIGN §6), no ROS.
+
+An intrinsic source turns a batch of transitions into ``(r_im, r_aug, scale)`` with
+R_aug = R_ex + C·R_im (eq. 4.1), C = ``scale``·``decay``^epoch (§4.1). On-policy agents ask
+once per rollout, off-policy agents once per algorithm update (thesis option 1, §4.3).
+:class:`LocalIntrinsic` computes in-process; ``rl_agent.intrinsic_ros.RosIntrinsic`` asks
+the IM node and gets the same numbers for the same seed.
+"""
+from intrinsic_reward.methods import IntrinsicRewarder, scale_at
+
+INTRINSIC_CHOICES = ("none", "prediction_error", "surprisal")
+
+
+class IntrinsicSource:
+    """Shared part: the method, C and its decay, the current epoch."""
+
+    def __init__(self, method, obs_size, act_size, seed=0, scale=0.5, decay=1.0,
+                 normalise=False):
+        self.method, self.obs_size, self.act_size = method, obs_size, act_size
+        self.seed, self.base_scale, self.decay = int(seed), float(scale), float(decay)
+        self.normalise = bool(normalise)
+        self.epoch = 0
+
+    def set_epoch(self, epoch):
+        self.epoch = int(epoch)
+
+    @property
+    def scale(self):
+        return scale_at(self.base_scale, self.decay, self.epoch)
+
+    def augment(self, obs, actions, next_obs, r_ex):
+        """(r_im, r_aug, C) for one batch."""
+        raise NotImplementedError
+
+    def state_dict(self):
+        return {}
+
+    def load_state_dict(self, state):
+        pass
+
+
+class LocalIntrinsic(IntrinsicSource):
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.rewarder = IntrinsicRewarder(self.method, self.obs_size, self.act_size,
+                                          seed=self.seed, normalise=self.normalise)
+
+    def augment(self, obs, actions, next_obs, r_ex):
+        scale = self.scale
+        r_im, r_aug = self.rewarder(obs, actions, next_obs, r_ex, scale)
+        return r_im, r_aug, scale
+
+    def state_dict(self):
+        return self.rewarder.state_dict()
+
+    def load_state_dict(self, state):
+        self.rewarder.load_state_dict(state)

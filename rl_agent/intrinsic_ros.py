@@ -1,0 +1,71 @@
+"""Intrinsic rewards from the IM node over ROS (``<agent>/transitions`` → ``<agent>/rewards``,
+layout in intrinsic_reward.protocol). A node that stays silent for ``timeout`` seconds or
+refuses a batch stops the run with a clear error."""
+import time
+from collections import deque
+
+from std_msgs.msg import Float64MultiArray
+
+from cartpole_sim import node_tools
+from cartpole_sim.job import JobError
+from intrinsic_reward import protocol
+from intrinsic_reward.node import QUEUE_DEPTH
+from rl_agent.intrinsic import IntrinsicSource
+
+
+class RosIntrinsic(IntrinsicSource):
+    def __init__(self, node, executor, *args, timeout=10.0, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.node, self.executor, self.timeout = node, executor, float(timeout)
+        namespace = node.get_fully_qualified_name()
+        self.transitions_topic = node_tools.topic_name(namespace, "transitions")
+        self.rewards_topic = node_tools.topic_name(namespace, "rewards")
+        self.publisher = node.create_publisher(Float64MultiArray, self.transitions_topic,
+                                               QUEUE_DEPTH)
+        self.inbox = deque()
+        self.subscription = node.create_subscription(Float64MultiArray, self.rewards_topic,
+                                                     lambda msg: self.inbox.append(msg),
+                                                     QUEUE_DEPTH)
+        self.batch_id = 0
+
+    def _spin_until(self, done, what):
+        deadline = time.monotonic() + self.timeout
+        while not done():
+            if time.monotonic() > deadline:
+                raise JobError(f"intrinsic reward node: {what}: no answer within "
+                               f"{self.timeout:g} s (is 'ros2 run intrinsic_reward node "
+                               f"--ros-args -p method:={self.method}' running?)")
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def connect(self):
+        self._spin_until(lambda: self.publisher.get_subscription_count() > 0
+                         and self.subscription.get_publisher_count() > 0,
+                         f"connecting {self.transitions_topic} and {self.rewards_topic}")
+        return self
+
+    def augment(self, obs, actions, next_obs, r_ex):
+        scale = self.scale
+        batch_id = self.batch_id
+        self.batch_id += 1
+        self.publisher.publish(protocol.pack_transitions(
+            batch_id, self.method, obs, actions, next_obs, r_ex, scale, self.seed,
+            self.normalise))
+        answer = []
+
+        def answered():
+            while self.inbox:
+                msg = self.inbox.popleft()
+                if protocol.batch_id_of(msg) in (batch_id, None):
+                    answer.append(msg)
+                    return True
+            return False
+
+        self._spin_until(answered, f"batch {batch_id}")
+        try:
+            _, _, r_im, r_aug = protocol.unpack_rewards(answer[0])
+        except protocol.ProtocolError as error:
+            raise JobError(f"intrinsic reward node refused batch {batch_id}: {error}") from None
+        if len(r_im) != len(r_ex):
+            raise JobError(f"intrinsic reward node answered batch {batch_id} with "
+                           f"{len(r_im)} rows for {len(r_ex)}")
+        return r_im, r_aug, scale

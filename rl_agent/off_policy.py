@@ -1,0 +1,151 @@
+"""The shared part of DQN and DDPG (thesis §3.2.1–3.2.2, DESIGN §6), no ROS.
+
+One epoch = one episode on each of the N plants of a :class:`cartpole_sim.tasks.VecTaskEnv`,
+run side by side: every step makes one batched policy call for all N, steps the plants
+whose episode is still running (``active``), stores their transitions in the replay
+buffer, and advances the step counter. A plant whose episode has ended idles until the
+last one ends (its plant is not commanded; its results are ignored).
+
+Counting: ``steps`` counts agent steps (transitions stored) over all plants and all
+epochs. The k transitions of one batched step are stored first; then the counter
+advances k times, one step at a time, and at every multiple of ``steps_between_updates``
+it makes one update (a minibatch of ``batch_size`` uniform samples, once the buffer
+holds that many), then calls :meth:`OffPolicyAgent.after_step` (DQN: hard target copy
+every ``steps_between_frozen_network_updates`` steps). N plants therefore change the
+wall time, not the number of updates per sample.
+
+The reward an update learns from comes from ONE place, :meth:`update_rewards` (the
+batch's extrinsic rewards): intrinsic motivation overrides it (thesis option 1, rewards
+computed per algorithm update); its time is reported as ``intrinsic_time``.
+"""
+import time
+
+import numpy as np
+import torch
+
+from rl_agent.replay_buffer import ReplayBuffer
+from rl_agent.trainer import EpochResult
+
+
+class OffPolicyAgent:
+    """Replay buffer, counters, the episode loop, timing and checkpoints; an algorithm
+    adds :meth:`explore`, :meth:`act_deterministic`, :meth:`update` and its state."""
+
+    def __init__(self, config, obs_size, seed, action_shape, action_dtype):
+        self.config = config
+        self.generator = torch.Generator().manual_seed(int(seed))
+        torch.manual_seed(int(seed))          # network initialisation
+        self.buffer = ReplayBuffer(config["replay_storage_size"], obs_size, action_shape,
+                                   action_dtype)
+        self.steps = 0                        # agent steps stored, over all plants
+        self.updates = 0                      # gradient updates made
+
+    # -- what an algorithm provides ---------------------------------------------------------
+    def explore(self, obs):
+        """Exploring actions for all N plants at once: (what the buffer stores (N, …),
+        voltages (N,))."""
+        raise NotImplementedError
+
+    def act_deterministic(self, obs):
+        raise NotImplementedError
+
+    def update(self, batch, rewards):
+        """One update from a sampled batch and its rewards; returns figures {name: float}."""
+        raise NotImplementedError
+
+    def start_episodes(self, mask):
+        """New episodes begin on the plants where ``mask`` is True (e.g. reset OU noise)."""
+
+    def episodes_finished(self, count):
+        """``count`` episodes ended (e.g. decay ε)."""
+
+    def after_step(self):
+        """Called once per counted step, after that step's update (if any)."""
+
+    def epoch_figures(self):
+        return {}
+
+    def modules(self):
+        """{name: object with state_dict/load_state_dict} to checkpoint."""
+        raise NotImplementedError
+
+    # -- shared -----------------------------------------------------------------------------
+    def act(self, obs):
+        """Exploring voltages (N, 1)."""
+        return self.explore(obs)[1][:, None]
+
+    def update_rewards(self, batch):
+        """The rewards an update learns from (extrinsic by default; override for intrinsic
+        motivation, eq. 4.1)."""
+        return batch.rewards
+
+    def run_epoch(self, env):
+        n = env.num_envs
+        active = np.ones(n, dtype=bool)
+        obs = env.reset()
+        self.start_episodes(active.copy())
+        returns, shadow, lengths = np.zeros(n), np.zeros(n), np.zeros(n, dtype=np.int64)
+        sample_time = update_time = intrinsic_time = 0.0
+        figures = []
+        while active.any():
+            start = time.perf_counter()
+            stored, voltages = self.explore(obs)
+            next_obs, reward, terminated, truncated, info = env.step(voltages, active=active)
+            rows = np.flatnonzero(active)
+            self.buffer.add(obs[rows], stored[rows], reward[rows], next_obs[rows],
+                            terminated[rows], truncated[rows])
+            returns[rows] += reward[rows]
+            shadow[rows] += info["shadow_reward"][rows]
+            lengths[rows] += 1
+            active &= ~(terminated | truncated)
+            obs = np.where(active[:, None], next_obs, obs)    # idle plants keep their last obs
+            learn_start = time.perf_counter()
+            sample_time += learn_start - start
+            intrinsic_time += self.learn(len(rows), figures)
+            update_time += time.perf_counter() - learn_start
+        result = EpochResult(returns, shadow, lengths, int(lengths.sum()), sample_time,
+                             update_time - intrinsic_time, intrinsic_time,
+                             self._figures(figures))
+        self.episodes_finished(n)
+        return result
+
+    def learn(self, new_steps, figures):
+        """Advance the counter by ``new_steps``, updating at every multiple of
+        ``steps_between_updates``; appends each update's figures; returns the time spent in
+        :meth:`update_rewards`."""
+        cfg = self.config
+        intrinsic = 0.0
+        for _ in range(new_steps):
+            self.steps += 1
+            if self.steps % cfg["steps_between_updates"] == 0 and len(self.buffer) >= \
+                    cfg["batch_size"]:
+                batch = self.buffer.sample(cfg["batch_size"], self.generator)
+                start = time.perf_counter()
+                rewards = self.update_rewards(batch)
+                intrinsic += time.perf_counter() - start
+                figures.append(self.update(batch, rewards))
+                self.updates += 1
+            self.after_step()
+        return intrinsic
+
+    def _figures(self, per_update):
+        """Epoch figures: means of the update figures (left out when there was no update),
+        the update count, the buffer fill and the algorithm's own."""
+        out = {"updates": float(len(per_update)), "buffer_size": float(len(self.buffer))}
+        for key in (per_update[0] if per_update else {}):
+            out[key] = float(np.mean([f[key] for f in per_update]))
+        out.update(self.epoch_figures())
+        return out
+
+    # -- checkpoints: plain tensors only (torch.load(..., weights_only=True)) -------------------
+    def state_dict(self):
+        return {"buffer": self.buffer.state_dict(), "generator": self.generator.get_state(),
+                "counters": torch.tensor([self.steps, self.updates]),
+                **{name: part.state_dict() for name, part in self.modules().items()}}
+
+    def load_state_dict(self, state):
+        self.buffer.load_state_dict(state["buffer"])
+        self.generator.set_state(state["generator"])
+        self.steps, self.updates = (int(v) for v in state["counters"])
+        for name, part in self.modules().items():
+            part.load_state_dict(state[name])
