@@ -1,0 +1,124 @@
+"""Intrinsic rewards (thesis eq. 4.1–4.4), ROS-free."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from intrinsic_reward import methods
+from intrinsic_reward.methods import (IntrinsicRewarder, PredictionError, RunningNormaliser,
+                                      Surprisal, combine, scale_at)
+
+torch.set_num_threads(1)
+
+
+def _linear_system_batch(rng, n=256):
+    """A deterministic system s′ = A s + B a (what Prediction Error assumes, §4.2)."""
+    a_matrix = np.array([[0.9, 0.1, 0.0], [0.0, 0.8, 0.2], [0.1, 0.0, 0.95]])
+    b_matrix = np.array([[0.5], [0.0], [-0.3]])
+    obs = rng.uniform(-1, 1, (n, 3))
+    actions = rng.uniform(-1, 1, (n, 1))
+    return obs, actions, obs @ a_matrix.T + actions @ b_matrix.T
+
+
+def test_prediction_error_baseline_makes_the_smallest_reward_exactly_zero():
+    rng = np.random.default_rng(0)
+    method = PredictionError(3, 1, seed=0)
+    for _ in range(5):
+        rewards = method.rewards(*_linear_system_batch(rng))
+        assert rewards.min() == 0.0 and np.all(rewards >= 0.0) and rewards.max() > 0.0
+
+
+def test_prediction_error_falls_towards_zero_on_a_deterministic_system():
+    rng = np.random.default_rng(1)
+    method = PredictionError(3, 1, seed=0, model_epochs=2)
+    means = [method.rewards(*_linear_system_batch(rng)).mean() for _ in range(150)]
+    assert np.mean(means[-10:]) < 0.02 * np.mean(means[:3])       # measured ~0.3 %
+
+
+def test_prediction_error_is_eq_4_2():
+    """R_im = (1/N_s) Σ clip(s′_Φ − s′, −1, 1)² minus the batch minimum, by hand."""
+    method = PredictionError(2, 1, seed=0, lr=0.0)                 # no learning: Φ fixed
+    obs = np.array([[0.0, 0.0], [1.0, -1.0], [0.5, 0.5]])
+    actions = np.array([[0.0], [1.0], [-1.0]])
+    next_obs = np.array([[3.0, 0.0], [1.2, -1.0], [0.5, -0.25]])
+    with torch.no_grad():
+        predicted = method.model(*[torch.tensor(a, dtype=torch.float32)
+                                   for a in (obs, actions)]).double().numpy()
+    error = (np.clip(predicted - next_obs, -1, 1) ** 2).mean(axis=1)
+    np.testing.assert_allclose(method.rewards(obs, actions, next_obs), error - error.min(),
+                               rtol=1e-5, atol=1e-7)
+
+
+def test_surprisal_equals_the_closed_form_log_likelihood_difference():
+    """Φ starts as the identity (the residual net zeroed) with σ_Φ = 1, so before the update
+    log P = Σ_d [−(s′−s)²/2 − ½ log 2π]; after it, the closed form with Φ′ and σ′."""
+    method = Surprisal(2, 1, seed=0)
+    for parameter in method.model.net.parameters():
+        torch.nn.init.zeros_(parameter)
+    obs = np.array([[0.0, 1.0], [0.5, -0.5], [1.0, 0.0]])
+    actions = np.array([[1.0], [0.0], [-1.0]])
+    next_obs = np.array([[0.3, 0.8], [0.5, -0.2], [0.6, 0.1]])
+    before = (-(next_obs - obs) ** 2 / 2 - 0.5 * math.log(2 * math.pi)).sum(axis=1)
+    rewards = method.rewards(obs, actions, next_obs)
+    with torch.no_grad():
+        mean = method.model(*[torch.tensor(a, dtype=torch.float32)
+                              for a in (obs, actions)]).double().numpy()
+        log_std = method.model.log_std.double().numpy()
+    after = (-(next_obs - mean) ** 2 / (2 * np.exp(2 * log_std)) - log_std
+             - 0.5 * math.log(2 * math.pi)).sum(axis=1)
+    np.testing.assert_allclose(rewards, after - before, rtol=1e-4, atol=1e-6)
+    assert np.all(rewards > 0)       # one step of NLL descent raised every likelihood here
+
+
+def test_surprisal_rewards_novel_transitions_more_than_familiar_ones():
+    """After learning the system, a batch from changed dynamics brings more learning
+    progress than one more batch of the familiar system (both from the same model)."""
+    rng = np.random.default_rng(2)
+    method = Surprisal(3, 1, seed=0, model_epochs=2)
+    for _ in range(100):
+        method.rewards(*_linear_system_batch(rng))
+    obs, actions, next_obs = _linear_system_batch(rng)
+    twin = Surprisal(3, 1, seed=0, model_epochs=2)
+    twin.load_state_dict(method.state_dict())
+    familiar = method.rewards(obs, actions, next_obs).mean()
+    novel = twin.rewards(obs, actions, next_obs + 0.5 * actions).mean()
+    assert novel > 5 * familiar > 0
+
+
+def test_combination_eq_4_1_and_decay():
+    np.testing.assert_allclose(combine([1.0, 2.0], [0.5, 0.0], 0.2), [1.1, 2.0])
+    assert scale_at(0.5, 0.9, 0) == 0.5 and scale_at(0.5, 0.9, 2) == pytest.approx(0.405)
+
+
+def test_running_normaliser_divides_by_the_running_std():
+    rng = np.random.default_rng(3)
+    first, second = rng.normal(3.0, 2.0, 500), rng.normal(3.0, 2.0, 700)
+    normaliser = RunningNormaliser()
+    normaliser(first)
+    out = normaliser(second)
+    std = np.concatenate([first, second]).std()
+    np.testing.assert_allclose(out, second / std, rtol=1e-10)
+
+
+def test_rewarder_is_seeded_and_checkpointable():
+    rng = np.random.default_rng(4)
+    batches = [_linear_system_batch(rng, 64) for _ in range(4)]
+    r_ex = np.ones(64)
+
+    def run(rewarder, chunk):
+        return [rewarder(*b, r_ex, 0.5)[1] for b in chunk]
+
+    whole = IntrinsicRewarder("surprisal", 3, 1, seed=7, normalise=True)
+    reference = run(whole, batches)
+    first = IntrinsicRewarder("surprisal", 3, 1, seed=7, normalise=True)
+    head = run(first, batches[:2])
+    resumed = IntrinsicRewarder("surprisal", 3, 1, seed=99, normalise=True)
+    resumed.load_state_dict(first.state_dict())
+    for expected, got in zip(reference, head + run(resumed, batches[2:])):
+        np.testing.assert_array_equal(expected, got)
+
+
+def test_unknown_method_lists_the_valid_ones():
+    with pytest.raises(ValueError, match="prediction_error, surprisal"):
+        methods.make_method("curiosity", 3, 1)
