@@ -1,0 +1,331 @@
+"""``ros2 run cartpole_sim sim``: the simulated Quanser cart-pole as a ROS 2 plant (DESIGN §3).
+
+Topics and service, under the namespace ``<ns>`` (parameter ``namespace``, default the
+node's namespace, default ``/cartpole``; ``-r __ns:=/cartpole_0`` moves both):
+
+- ``<ns>/joint_states`` (sensor_msgs/JointState, published): names [cart, pole];
+  position [x, θ] (θ wrapped to [-π, π), 0 hanging, ±π upright); velocity [ẋ, θ̇];
+  effort [V applied, 0]; ``header.stamp`` = k·dt exactly, k the node's tick count.
+- ``<ns>/cmd_voltage`` (std_msgs/Float64, subscribed): motor voltage, clamped to
+  ±max_voltage; NaN/inf are refused (0 V applied instead, warning logged at most 1/s).
+- ``<ns>/reset`` (std_srvs/Trigger): new episode from ``initial_state``; after the
+  response is sent, the episode's first state is published once. The response's message
+  is ``episode=<n> tick=<k>``, k the stamp tick of that first state.
+
+Behaviour (decisions beyond DESIGN §3):
+
+- Plant time k counts every physics tick of the node's life, the hidden zero-voltage tick
+  of a reset included, so stamps are strictly increasing across episodes and a reset's
+  first state carries a fresh stamp. Stamps are plant time, not wall time.
+- Before the first reset the plant rests at the start distribution's centre (θ = 0 for
+  ``hanging``, -π for ``upright``, all else 0) without drawing from the generator: episode
+  n of a sim with seed s is the n-th draw of ``np.random.default_rng(s)``, the same as env
+  i of ``tasks.VecTaskEnv(..., seed=s - i)``. Setting ``seed`` at runtime restarts the
+  generator (the next reset is the new seed's first episode).
+- lockstep: each command advances ``hold_steps`` ticks holding its voltage and the state
+  after every tick is published (``hold_steps`` states per command, in order).
+  QoS (node_tools): both topics reliable keep-last 1000; states also transient-local (a
+  reader matching late still gets the states it missed, up to 1000). ``hold_steps`` is at
+  most that depth, so one command's burst is never overwritten before it is acknowledged.
+- realtime: a 500 Hz wall-clock loop, zero-order hold of the last valid command (0 V at
+  start and after a reset). Late timer calls catch up by running the missed ticks; more
+  than 50 missed ticks (0.1 s) are skipped with a warning, plant time stays continuous.
+- Parameters ``initial_state``, ``hold_steps``, ``max_voltage``, ``seed`` can be set at
+  runtime (validated; bad values rejected with the reason); ``mode``, ``model``, ``pole``,
+  ``namespace`` are read-only. Bad values at start: one line on stderr, exit code 2.
+- A publisher of another message type on cmd_voltage cannot reach this subscriber: the
+  graph is checked once a second and such a publisher is named in a warning, once.
+
+The stepping logic is the ROS-free :class:`SimPlant` (the interface hw_bridge mirrors);
+:class:`SimNode` is the thin ROS adapter. The hot path (command in, states out) uses raw
+CDR bytes in both directions: no Python message objects, no logging.
+"""
+import math
+import struct
+import sys
+import time
+
+import numpy as np
+from rclpy.node import Node
+from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
+from sensor_msgs.msg import JointState
+
+from cartpole_sim import node_tools, physics
+from cartpole_sim.node_tools import ParamSpec, unpack_float64
+
+MODES = ("lockstep", "realtime")
+REALTIME_MAX_CATCH_UP = 50        # ticks a late realtime timer call may run at once
+GRAPH_CHECK_PERIOD_SEC = 1.0      # how often cmd_voltage's publishers are checked
+WARNING_PERIOD_SEC = 1.0          # rate limit of the bad-command warnings
+
+PARAMETERS = (
+    ParamSpec("mode", "lockstep", str, choices=MODES, read_only=True,
+              description="lockstep: each command advances hold_steps ticks; "
+                          "realtime: 500 Hz wall clock, zero-order hold"),
+    ParamSpec("hold_steps", 1, int, minimum=1, maximum=node_tools.STATE_QOS_DEPTH,
+              description="lockstep: physics ticks (and published states) per command"),
+    ParamSpec("initial_state", "hanging", str, choices=physics.STARTS,
+              description="start distribution of a reset (V19)"),
+    ParamSpec("seed", 0, int, minimum=0,
+              description="seed of the reset generator, np.random.default_rng(seed)"),
+    ParamSpec("max_voltage", 5.0, float, minimum=0.0, exclusive_minimum=True,
+              description="commands are clamped to +-max_voltage volts"),
+    ParamSpec("model", "quanser_v19", str, choices=physics.MODELS, read_only=True,
+              description="quanser_v19 (the benchmark) or physical (centripetal sign)"),
+    ParamSpec("pole", "short", str, choices=physics.POLES, read_only=True,
+              description="pole length"),
+)
+
+
+class SimPlant:
+    """The simulated plant without ROS: state, plant time, voltage handling, resets.
+
+    ``ticks`` is the plant-time tick count k (the stamp of :attr:`state` is k·dt).
+    :meth:`command` sanitises a voltage: non-finite -> 0 V (``refused`` counts them),
+    otherwise clamped to ±max_voltage. :meth:`step` runs one tick holding a voltage."""
+
+    def __init__(self, model="quanser_v19", pole="short", initial_state="hanging", seed=0,
+                 max_voltage=5.0):
+        self.params = physics.cartpole_params(model, pole)
+        self.start = physics.check_choice("initial_state", initial_state, physics.STARTS)
+        self.max_voltage = float(max_voltage)
+        self.reseed(seed)
+        theta = 0.0 if self.start == "hanging" else physics.wrap_angle(math.pi)
+        self.state = (0.0, theta, 0.0, 0.0)
+        self.ticks = 0
+        self.episode = 0
+        self.refused = 0
+
+    def reseed(self, seed):
+        self.rng = np.random.default_rng(int(seed))
+
+    def reset(self):
+        """New episode: one draw from the generator and V19's hidden zero-voltage tick
+        (``physics.reset_state``), which counts as a tick. Returns the first state."""
+        self.state = physics.reset_state(self.rng, self.start, self.params)
+        self.ticks += 1
+        self.episode += 1
+        return self.state
+
+    def command(self, voltage):
+        """The voltage to apply for a commanded one (clamped; 0 V for NaN/inf)."""
+        if not math.isfinite(voltage):
+            self.refused += 1
+            return 0.0
+        limit = self.max_voltage
+        return limit if voltage > limit else -limit if voltage < -limit else voltage
+
+    def step(self, voltage):
+        """One physics tick holding ``voltage`` (already sanitised); the new state."""
+        self.state = state = physics.cartpole_tick(*self.state, voltage, self.params)
+        self.ticks += 1
+        return state
+
+
+class SimNode(Node):
+    """The ROS adapter around a :class:`SimPlant` (see the module docstring)."""
+
+    def __init__(self, **node_kwargs):
+        super().__init__("sim", namespace="/cartpole", **node_kwargs)
+        try:
+            self._setup()
+        except BaseException:
+            self.destroy_node()     # release the DDS entities before the process exits
+            raise
+
+    def _setup(self):
+        namespace_spec = ParamSpec("namespace", self.get_namespace(), str, read_only=True,
+                                   description="topic prefix of joint_states, cmd_voltage, reset")
+        values = node_tools.declare_parameters(self, PARAMETERS)
+        raw_namespace = node_tools.declare_parameters(self, [namespace_spec])["namespace"]
+        try:
+            self.plant_namespace = node_tools.normalise_namespace(raw_namespace)
+        except ValueError as rule:
+            raise node_tools.ParameterError(
+                f"invalid value {raw_namespace!r} for parameter 'namespace'; "
+                f"valid values: {rule}") from None
+        for name in node_tools.unknown_parameter_overrides(self, PARAMETERS + (namespace_spec,)):
+            self.get_logger().warning(
+                f"unknown parameter '{name}' ignored; known: "
+                f"{', '.join(s.name for s in PARAMETERS + (namespace_spec,))}")
+        self.mode = values["mode"]
+        self.hold_steps = values["hold_steps"]
+        self.plant = SimPlant(values["model"], values["pole"], values["initial_state"],
+                              values["seed"], values["max_voltage"])
+        self._held_command = 0.0          # realtime: last valid command, before clamping
+        self._voltage = 0.0               # realtime: the voltage applied each tick
+        self._pending_first_states = []   # (k, state) published after a reset's response
+        self._bad_publishers = set()
+        self._last_warning = {}
+        self._cdr = node_tools.JointStateCdr()
+        self._pack = self._cdr.pack
+
+        ns = self.plant_namespace
+        self.state_topic = node_tools.topic_name(ns, node_tools.JOINT_STATES_TOPIC)
+        self.command_topic = node_tools.topic_name(ns, node_tools.CMD_VOLTAGE_TOPIC)
+        self.reset_service = node_tools.topic_name(ns, node_tools.RESET_SERVICE)
+        self._state_pub = self.create_publisher(JointState, self.state_topic,
+                                                node_tools.STATE_QOS)
+        self._publish = self._state_pub.publish
+        on_command = self._on_command_lockstep if self.mode == "lockstep" else \
+            self._on_command_realtime
+        self.create_subscription(Float64, self.command_topic, on_command,
+                                 node_tools.COMMAND_QOS, raw=True)
+        self.create_service(Trigger, self.reset_service, self._on_reset)
+        # A cancelled zero-period timer, restarted by a reset: its callback runs after the
+        # reset's service callback has returned and the executor has sent the response.
+        # (EventsExecutor supports no guard conditions.)
+        self._first_state_timer = self.create_timer(0.0, self._flush_first_states)
+        self._first_state_timer.cancel()
+        self.create_timer(GRAPH_CHECK_PERIOD_SEC, self._check_command_publishers)
+        if self.mode == "realtime":
+            self._wall_start = time.monotonic()
+            self._wall_ticks = 0
+            self.create_timer(physics.DT, self._on_realtime_timer)
+        node_tools.add_parameter_validation(self, PARAMETERS, self._apply_parameters)
+        self.get_logger().info(
+            f"ready: mode={self.mode} model={values['model']} pole={values['pole']} "
+            f"initial_state={values['initial_state']} seed={values['seed']} "
+            f"hold_steps={self.hold_steps} max_voltage={values['max_voltage']:g} "
+            f"topics {self.state_topic} {self.command_topic} service {self.reset_service}")
+
+    # -- hot path ---------------------------------------------------------------------------
+    def _on_command_lockstep(self, data):
+        # Flat on purpose: this runs once per command with cold caches (the process slept
+        # since the last one), so every Python call saved shows in the round trip.
+        if self._pending_first_states:
+            self._flush_first_states()
+        try:
+            voltage = unpack_float64(data)
+        except (struct.error, IndexError):
+            voltage = self._malformed(data)
+        plant = self.plant
+        limit = plant.max_voltage
+        if -limit <= voltage <= limit:          # False for NaN
+            applied = voltage
+        else:
+            applied = plant.command(voltage)
+            if not math.isfinite(voltage):
+                self._warn_refused(voltage)
+        tick, params, pack, publish = physics.cartpole_tick, plant.params, self._pack, \
+            self._publish
+        state, k = plant.state, plant.ticks
+        for _ in range(self.hold_steps):
+            state = tick(*state, applied, params)
+            k += 1
+            publish(pack(k, *state, applied))
+        plant.state, plant.ticks = state, k
+
+    def _on_command_realtime(self, data):
+        try:
+            voltage = unpack_float64(data)
+        except (struct.error, IndexError):
+            voltage = self._malformed(data)
+        applied = self.plant.command(voltage)
+        if not math.isfinite(voltage):
+            self._warn_refused(voltage)
+            voltage = 0.0
+        self._held_command, self._voltage = voltage, applied
+
+    def _on_realtime_timer(self):
+        if self._pending_first_states:
+            self._flush_first_states()
+        due = int((time.monotonic() - self._wall_start) / physics.DT) - self._wall_ticks
+        if due <= 0:
+            return
+        if due > REALTIME_MAX_CATCH_UP:
+            self.get_logger().warning(
+                f"realtime: {due - 1} ticks late, skipping them (plant time stays "
+                "continuous, wall-clock sync restarts)", throttle_duration_sec=WARNING_PERIOD_SEC)
+            self._wall_ticks += due - 1
+            due = 1
+        self._wall_ticks += due
+        plant, applied = self.plant, self._voltage
+        pack, publish, step = self._cdr.pack, self._publish, plant.step
+        for _ in range(due):
+            x, theta, x_dot, theta_dot = step(applied)
+            publish(pack(plant.ticks, x, theta, x_dot, theta_dot, applied))
+
+    def _malformed(self, data):
+        """A Float64 sample too short to hold a double (a broken DDS writer): 0 V."""
+        self.plant.refused += 1
+        self._warn_once_a_second("malformed", f"refused a malformed command ({len(data)} "
+                                 f"bytes) on {self.command_topic}: applying 0 V")
+        return 0.0
+
+    def _warn_refused(self, voltage):
+        self._warn_once_a_second(repr(voltage), f"refused non-finite command {voltage!r} V on "
+                                 f"{self.command_topic}: applying 0 V")
+
+    def _warn_once_a_second(self, kind, text):
+        """At most one warning per second for each kind (nan, inf, -inf, malformed)."""
+        now = time.monotonic()
+        if now - self._last_warning.get(kind, -math.inf) < WARNING_PERIOD_SEC:
+            return
+        self._last_warning[kind] = now
+        self.get_logger().warning(f"{text} ({self.plant.refused} refused so far)")
+
+    # -- reset ------------------------------------------------------------------------------
+    def _on_reset(self, request, response):
+        plant = self.plant
+        state = plant.reset()
+        self._held_command = self._voltage = 0.0
+        self._pending_first_states.append((plant.ticks, state))
+        self._first_state_timer.reset()
+        response.success = True
+        response.message = f"episode={plant.episode} tick={plant.ticks}"
+        return response
+
+    def _flush_first_states(self):
+        self._first_state_timer.cancel()
+        pending, self._pending_first_states = self._pending_first_states, []
+        for k, (x, theta, x_dot, theta_dot) in pending:
+            self._publish(self._cdr.pack(k, x, theta, x_dot, theta_dot, 0.0))
+
+    # -- parameters and graph ---------------------------------------------------------------
+    def _apply_parameters(self, changes):
+        plant = self.plant
+        if "hold_steps" in changes:
+            self.hold_steps = changes["hold_steps"]
+        if "initial_state" in changes:
+            plant.start = changes["initial_state"]
+        if "seed" in changes:
+            plant.reseed(changes["seed"])
+        if "max_voltage" in changes:
+            plant.max_voltage = changes["max_voltage"]
+            self._voltage = plant.command(self._held_command)
+        self.get_logger().info("parameters set: " + ", ".join(
+            f"{name}={value}" for name, value in changes.items()))
+
+    def _check_command_publishers(self):
+        for info in self.get_publishers_info_by_topic(self.command_topic):
+            if info.topic_type == node_tools.CMD_VOLTAGE_TYPE:
+                continue
+            gid = bytes(info.endpoint_gid)
+            if gid in self._bad_publishers:
+                continue
+            self._bad_publishers.add(gid)
+            who = f"{info.node_namespace.rstrip('/')}/{info.node_name}" if info.node_name \
+                else "an unnamed node"
+            self.get_logger().warning(
+                f"publisher of {info.topic_type} on {self.command_topic} (node {who}) is "
+                f"ignored: commands must be {node_tools.CMD_VOLTAGE_TYPE} (volts)")
+
+
+USAGE = f"""usage: ros2 run cartpole_sim sim [--ros-args [-p NAME:=VALUE]... [-r __ns:=/cartpole_0]]
+
+The simulated Quanser cart-pole plant (DESIGN §3): publishes <ns>/joint_states, subscribes
+<ns>/cmd_voltage (std_msgs/Float64, volts), serves <ns>/reset (std_srvs/Trigger).
+parameters:
+{node_tools.parameter_help(PARAMETERS)}
+  namespace      an absolute ROS namespace (default: the node's, /cartpole; read-only)
+                 topic prefix of joint_states, cmd_voltage, reset"""
+
+
+def main(args=None):
+    return node_tools.run_node(SimNode, program="sim", args=args, usage=USAGE)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

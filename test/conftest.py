@@ -1,0 +1,450 @@
+"""Shared pytest fixtures for ROS 2 integration tests (multi-process, real DDS).
+
+Fixtures
+- ``ros_domain_id`` (session): a ROS_DOMAIN_ID in 1..101 of this test run alone. It is
+  derived from the pid and held with an flock on ``$TMPDIR/quanser_im_ros_domains/<id>.lock``
+  for the whole session, so concurrent pytest runs on one machine never share a domain.
+  Sets ``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` in os.environ.
+- ``ros_env`` (session): the environment for child processes (the above, plus
+  unbuffered Python and rcutils output, no colours).
+- ``ros_launch`` (function): ``ros_launch(package, executable, *args, params={}, remaps={},
+  ros_args=(), env={})`` starts ``.venv/bin/ros2 run package executable args --ros-args
+  -p k:=v -r a:=b ros_args`` in its own process group with stdout/stderr in files and
+  returns a :class:`RosProcess`. At teardown every process still running is stopped
+  (SIGINT, then SIGTERM, then SIGKILL); after a SIGKILL, the Fast DDS shared-memory
+  segments it left are removed (only zombie ones created during this session); at the
+  session's end, every unused SHM port of the run's domain is removed too.
+- ``ros_context`` (session): an initialised ``rclpy.Context`` on the run's domain.
+- ``ros_node`` (function): ``ros_node(name="test_client", namespace="/")`` makes a
+  :class:`RosTestNode` (a node plus its own spin_once-driven executor) on that context;
+  destroyed at teardown.
+
+Helpers
+- :func:`wait_for` (poll a condition with a generous timeout, clear failure message),
+  :data:`DEFAULT_TIMEOUT`, :func:`zombie_shm_files`, :func:`clean_zombie_shm`,
+  :func:`stale_domain_ports`, :func:`clean_domain_shm`.
+- :class:`RosProcess`: ``pid``, ``alive``, ``returncode``, ``stdout()``, ``stderr()``,
+  ``output()``, ``wait_for_output(pattern, timeout)``, ``wait(timeout)``, ``stop(...)``.
+- :class:`RosTestNode`: ``node``, ``spin_once()``, ``spin_until(predicate, timeout)``,
+  ``wait_for_service(client)``, ``call(client, request)``, ``wait_for_subscribers(pub)``,
+  ``wait_for_publishers(topic)``, ``set_parameters(node_name, {name: value})``.
+"""
+import fcntl
+import os
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pytest
+
+DEFAULT_TIMEOUT = 30.0            # seconds; generous on purpose (2 shared cores)
+STOP_TIMEOUT = 10.0               # per stage of RosProcess.stop
+DOMAIN_RANGE = range(1, 102)      # 1..101
+VENV_BIN = Path(sys.executable).parent
+ROS2 = VENV_BIN / "ros2"
+SHM_DIR = Path("/dev/shm")
+_SESSION_START = time.time()
+_PROCESSES = []                   # every RosProcess of the session, for the last cleanup
+
+
+def wait_for(predicate, timeout=DEFAULT_TIMEOUT, interval=0.02, message="condition"):
+    """Poll ``predicate()`` until it returns a truthy value (returned) or fail after
+    ``timeout`` seconds with ``message``."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout:g} s waiting for {message}")
+        time.sleep(interval)
+
+
+# --- ROS domain -----------------------------------------------------------------------------
+
+def _acquire_domain():
+    lock_dir = Path(tempfile.gettempdir()) / "quanser_im_ros_domains"
+    lock_dir.mkdir(exist_ok=True)
+    first = os.getpid() % len(DOMAIN_RANGE)
+    for i in range(len(DOMAIN_RANGE)):
+        domain = DOMAIN_RANGE[(first + i) % len(DOMAIN_RANGE)]
+        handle = open(lock_dir / f"{domain}.lock", "w")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        return domain, handle
+    raise RuntimeError(f"all ROS domains {DOMAIN_RANGE.start}..{DOMAIN_RANGE.stop - 1} "
+                       "are in use by other test runs")
+
+
+@pytest.fixture(scope="session")
+def ros_domain_id():
+    domain, lock = _acquire_domain()
+    saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
+    os.environ["ROS_DOMAIN_ID"] = str(domain)
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    try:
+        yield domain
+    finally:
+        for process in list(_PROCESSES):
+            process.stop()
+        clean_domain_shm(domain)
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+        lock.close()
+
+
+@pytest.fixture(scope="session")
+def ros_env(ros_domain_id):
+    env = dict(os.environ)
+    env.update(ROS_DOMAIN_ID=str(ros_domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="0",
+               RCUTILS_COLORIZED_OUTPUT="0")
+    env["PATH"] = os.pathsep.join([str(VENV_BIN), env.get("PATH", "")])
+    return env
+
+
+# --- Fast DDS shared memory -----------------------------------------------------------------
+
+_SHM_LOCK = re.compile(r"^fastrtps_(port\d{1,5}|[0-9a-z]{16})(_el|_sl)$")
+
+
+def _locked(path):
+    """Whether a live process holds the flock of a Fast DDS lock file (a vanished file
+    counts as locked: nothing to clean)."""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND)     # never creates the file
+    except OSError:
+        return True
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return False
+    except OSError:
+        return True
+    finally:
+        os.close(fd)
+
+
+def zombie_shm_files(since=_SESSION_START, min_age=2.0):
+    """Fast DDS lock files in /dev/shm created since ``since`` (default: this session's
+    start), older than ``min_age`` seconds and not locked by any live process: segments
+    left by a killed participant. (``fastdds shm clean`` does the same for all of them;
+    this only looks at ours, and leaves alone anything just being created.)"""
+    now = time.time()
+    found = []
+    try:
+        names = os.listdir(SHM_DIR)
+    except FileNotFoundError:
+        return found
+    for name in names:
+        if not _SHM_LOCK.match(name):
+            continue
+        path = SHM_DIR / name
+        try:
+            mtime = path.stat().st_mtime
+        except FileNotFoundError:
+            continue
+        if mtime >= since - 1.0 and now - mtime >= min_age and not _locked(path):
+            found.append(path)
+    return found
+
+
+def clean_zombie_shm(since=_SESSION_START):
+    """Remove the zombie segments of :func:`zombie_shm_files` (lock file, segment and,
+    for ports, the port mutex). Returns the lock files handled."""
+    zombies = zombie_shm_files(since)
+    for lock in zombies:
+        segment = lock.with_name(lock.name[:-3])
+        victims = [lock, segment]
+        if lock.name.startswith("fastrtps_port"):
+            victims.append(lock.with_name(f"sem.{segment.name}_mutex"))
+        _unlink(victims)
+    return zombies
+
+
+def _unlink(paths):
+    for path in paths:
+        try:
+            path.unlink()
+        except FileNotFoundError:
+            pass
+
+
+def _mapped_shm_names():
+    """Names of /dev/shm files some process has mapped (from /proc/*/maps)."""
+    names = set()
+    for maps in Path("/proc").glob("[0-9]*/maps"):
+        try:
+            text = maps.read_text()
+        except OSError:
+            continue
+        for line in text.splitlines():
+            where = line.find("/dev/shm/")
+            if where >= 0:
+                names.add(line[where + 9:].split(" ")[0])
+    return names
+
+
+def domain_shm_ports(domain):
+    """Fast DDS SHM port numbers of a ROS domain: the UDP ones, 7400 + 250·d + 0..249."""
+    base = 7400 + 250 * domain
+    return range(base, base + 250)
+
+
+def stale_domain_ports(domain):
+    """Port segments of ``domain`` nobody uses: neither listened on (an ``_el`` lock held)
+    nor mapped by any process. A participant that sends to a peer which vanished (killed)
+    re-creates the peer's port without the listener lock; ``fastdds shm clean`` never
+    removes those. Safe to delete once this run's processes are gone: the domain is ours."""
+    ports = domain_shm_ports(domain)
+    mapped = None
+    stale = []
+    try:
+        names = os.listdir(SHM_DIR)
+    except FileNotFoundError:
+        return stale
+    for name in names:
+        match = re.match(r"^fastrtps_port(\d{1,5})$", name)
+        if not match or int(match.group(1)) not in ports:
+            continue
+        lock = SHM_DIR / f"{name}_el"
+        if lock.exists() and _locked(lock):
+            continue
+        if mapped is None:
+            mapped = _mapped_shm_names()
+        if name not in mapped:
+            stale.append(SHM_DIR / name)
+    return stale
+
+
+def clean_domain_shm(domain):
+    """Remove :func:`stale_domain_ports` (segment, lock file, mutex) and zombie segments;
+    returns the port segments removed."""
+    stale = stale_domain_ports(domain)
+    for port in stale:
+        _unlink([port, port.with_name(f"{port.name}_el"),
+                 port.with_name(f"sem.{port.name}_mutex")])
+    clean_zombie_shm()
+    return stale
+
+
+# --- processes --------------------------------------------------------------------------------
+
+class RosProcess:
+    """A ``ros2 run`` child in its own process group, its output in two files."""
+
+    def __init__(self, argv, env, log_dir, label):
+        self.argv = [str(a) for a in argv]
+        self.label = label
+        self.stdout_path = log_dir / f"{label}.stdout"
+        self.stderr_path = log_dir / f"{label}.stderr"
+        self.killed = False
+        with open(self.stdout_path, "wb") as out, open(self.stderr_path, "wb") as err:
+            self.popen = subprocess.Popen(self.argv, stdout=out, stderr=err,
+                                          stdin=subprocess.DEVNULL, env=env,
+                                          start_new_session=True)
+        self.pid = self.popen.pid
+        _PROCESSES.append(self)
+
+    def __repr__(self):
+        return f"RosProcess({self.label}, pid {self.pid}, rc {self.popen.returncode})"
+
+    @property
+    def alive(self):
+        return self.popen.poll() is None
+
+    @property
+    def returncode(self):
+        return self.popen.poll()
+
+    def stdout(self):
+        return self.stdout_path.read_text(errors="replace")
+
+    def stderr(self):
+        return self.stderr_path.read_text(errors="replace")
+
+    def output(self):
+        return self.stdout() + self.stderr()
+
+    def wait_for_output(self, pattern, timeout=DEFAULT_TIMEOUT):
+        """The first ``re.search`` match of ``pattern`` in stdout+stderr; fails (with the
+        output so far) after ``timeout`` or when the process exits without it."""
+        regex = re.compile(pattern)
+        deadline = time.monotonic() + timeout
+        while True:
+            exited = not self.alive
+            match = regex.search(self.output())
+            if match:
+                return match
+            if exited or time.monotonic() > deadline:
+                why = f"exited with {self.returncode}" if exited else f"{timeout:g} s passed"
+                raise AssertionError(f"{self.label}: {why} without output matching "
+                                     f"{pattern!r}; output:\n{self.output()[-4000:]}")
+            time.sleep(0.02)
+
+    def wait(self, timeout=DEFAULT_TIMEOUT):
+        """The exit code, waiting up to ``timeout`` seconds (TimeoutExpired after)."""
+        return self.popen.wait(timeout=timeout)
+
+    def _signal(self, signum):
+        """Signal the process group, only while its leader is not yet reaped (so the
+        group id cannot have been reused by an unrelated process)."""
+        if self.popen.poll() is not None:
+            return
+        try:
+            os.killpg(self.pid, signum)
+        except ProcessLookupError:
+            pass
+
+    def stop(self, signum=signal.SIGINT, timeout=STOP_TIMEOUT):
+        """Stop it: ``signum`` (SIGINT), then SIGTERM, then SIGKILL, ``timeout`` seconds
+        apart. Returns the exit code. After a SIGKILL, zombie SHM segments are cleaned."""
+        for stage in (signum, signal.SIGTERM, signal.SIGKILL):
+            if self.popen.poll() is not None:
+                break
+            if stage == signal.SIGKILL:
+                self.killed = True
+            self._signal(stage)
+            try:
+                self.popen.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                continue
+        self.popen.wait()
+        if self.killed or self.popen.returncode == -signal.SIGKILL:
+            time.sleep(2.1)          # zombie_shm_files leaves files younger than 2 s alone
+            clean_zombie_shm()
+        if self in _PROCESSES:
+            _PROCESSES.remove(self)
+        return self.popen.returncode
+
+
+@pytest.fixture
+def ros_launch(ros_env, tmp_path):
+    started = []
+
+    def launch(package, executable, *args, params=None, remaps=None, ros_args=(),
+               env=None, label=None):
+        argv = [ROS2, "run", package, executable, *args]
+        extra = []
+        for name, value in (params or {}).items():
+            if isinstance(value, bool):
+                value = str(value).lower()
+            extra += ["-p", f"{name}:={value}"]
+        for source, target in (remaps or {}).items():
+            extra += ["-r", f"{source}:={target}"]
+        extra += list(ros_args)
+        if extra:
+            argv += ["--ros-args", *extra]
+        process_env = dict(ros_env, **(env or {}))
+        label = label or f"{package}.{executable}.{len(started)}"
+        process = RosProcess(argv, process_env, tmp_path, label)
+        started.append(process)
+        return process
+
+    yield launch
+    for process in started:
+        process.stop()
+
+
+# --- in-process rclpy ---------------------------------------------------------------------------
+
+@pytest.fixture(scope="session")
+def ros_context(ros_domain_id):
+    import rclpy
+    context = rclpy.Context()
+    context.init(domain_id=ros_domain_id)
+    yield context
+    context.try_shutdown()
+
+
+class RosTestNode:
+    """A node of the test process with its own executor, driven by ``spin_once``."""
+
+    def __init__(self, context, name, namespace="/"):
+        from rclpy.node import Node
+        from cartpole_sim.node_tools import make_executor
+        self.context = context
+        self.node = Node(name, namespace=namespace, context=context)
+        self.executor = make_executor(context=context)
+        self.executor.add_node(self.node)
+
+    def spin_once(self, timeout_sec=0.05):
+        self.executor.spin_once(timeout_sec=timeout_sec)
+
+    def spin_until(self, predicate, timeout=DEFAULT_TIMEOUT, message="condition"):
+        """Spin until ``predicate()`` is truthy (returned), failing after ``timeout``."""
+        deadline = time.monotonic() + timeout
+        while True:
+            value = predicate()
+            if value:
+                return value
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out after {timeout:g} s waiting for {message}")
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def spin_for(self, seconds):
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=min(0.05, max(deadline - time.monotonic(), 0)))
+
+    def wait_for_service(self, client, timeout=DEFAULT_TIMEOUT):
+        self.spin_until(client.service_is_ready, timeout, f"service {client.srv_name}")
+
+    def call(self, client, request, timeout=DEFAULT_TIMEOUT):
+        """Call a service (waiting for it first) and return the response."""
+        self.wait_for_service(client, timeout)
+        future = client.call_async(request)
+        self.spin_until(future.done, timeout, f"response of {client.srv_name}")
+        return future.result()
+
+    def wait_for_subscribers(self, publisher, count=1, timeout=DEFAULT_TIMEOUT):
+        self.spin_until(lambda: publisher.get_subscription_count() >= count, timeout,
+                        f"{count} subscriber(s) of {publisher.topic_name}")
+
+    def wait_for_publishers(self, topic, count=1, timeout=DEFAULT_TIMEOUT):
+        self.spin_until(lambda: self.node.count_publishers(topic) >= count, timeout,
+                        f"{count} publisher(s) of {topic}")
+
+    def set_parameters(self, node_name, values, timeout=DEFAULT_TIMEOUT):
+        """Set parameters of a remote node through its ``set_parameters`` service; returns
+        the list of rcl_interfaces/SetParametersResult."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+        client = self.node.create_client(SetParameters, f"{node_name}/set_parameters")
+        try:
+            request = SetParameters.Request(parameters=[
+                Parameter(name, value=value).to_parameter_msg()
+                for name, value in values.items()])
+            return self.call(client, request, timeout).results
+        finally:
+            self.node.destroy_client(client)
+
+    def destroy(self):
+        try:
+            self.executor.shutdown(timeout_sec=1.0)
+        finally:
+            self.node.destroy_node()
+
+
+@pytest.fixture
+def ros_node(ros_context):
+    made = []
+
+    def make(name="test_client", namespace="/"):
+        node = RosTestNode(ros_context, name, namespace)
+        made.append(node)
+        return node
+
+    yield make
+    for node in made:
+        node.destroy()
