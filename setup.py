@@ -27,6 +27,8 @@ EXECUTABLES = {
         "train": "rl_agent.train_node:main",
         "run": "rl_agent.run_node:main",
         "system": "rl_agent.system:main",
+        "report": "rl_agent.report:main",
+        "experiment": "rl_agent.experiment:main",
     },
 }
 
@@ -40,6 +42,7 @@ PINNED_REQUIREMENTS = [
     "mcap-ros2-support==0.6.0",
     "PyYAML==6.0.4",
     "gymnasium==1.4.0",
+    "matplotlib==3.11.2",
 ]
 
 GENERATED = os.path.join("build", "ros_executables")

@@ -142,8 +142,10 @@ def cartpole_accelerations(theta, x_dot, theta_dot, voltage, p, trig=math):
 
 
 def wrap_angle(theta):
-    """Wrap to [-π, π): (θ + π) mod 2π − π (Python ``%`` and ``np.remainder`` agree)."""
-    return (theta + math.pi) % TWO_PI - math.pi
+    """Wrap to [-π, π): (θ + π) mod 2π − π (Python ``%`` and ``np.remainder`` agree),
+    minus 2π where rounding made it exactly π (θ just below −π)."""
+    wrapped = (theta + math.pi) % TWO_PI - math.pi
+    return wrapped - TWO_PI * (wrapped >= math.pi)
 
 
 def cartpole_tick(x, theta, x_dot, theta_dot, voltage, p, trig=math, dt=DT):

@@ -37,7 +37,9 @@ class RemotePlants:
         self.timeout = float(timeout)
         self.hold_steps = None
         self.state = np.zeros((self.num_envs, 4))
-        self._inbox = [deque() for _ in self.namespaces]
+        self._inbox = [deque() for _ in self.namespaces]     # raw CDR as received
+        self._pending = [[] for _ in self.namespaces]        # decoded new states
+        self._last_tick = [-1] * self.num_envs
         self._codec = node_tools.JointStateCdr()
         self._publishers = [node.create_publisher(
             Float64, node_tools.topic_name(ns, node_tools.CMD_VOLTAGE_TOPIC),
@@ -66,7 +68,7 @@ class RemotePlants:
 
     def _silent(self, indices, expected):
         """'plant /a, /b' of the plants in ``indices`` whose inbox holds < ``expected``."""
-        names = [self.namespaces[i] for i in indices if len(self._inbox[i]) < expected]
+        names = [self.namespaces[i] for i in indices if len(self._pending[i]) < expected]
         return f"plant{'s' if len(names) > 1 else ''} {', '.join(names)}"
 
     def connect(self):
@@ -120,23 +122,34 @@ class RemotePlants:
     # -- the plant interface of tasks.VecTaskEnv ------------------------------------------
     def reset(self, indices, start=None):
         """Reset plants ``indices``; returns their initial states (len, 4). ``start`` is
-        the plants' own ``initial_state`` (set by :meth:`configure`)."""
-        for i in indices:
-            self._inbox[i].clear()
+        the plants' own ``initial_state`` (set by :meth:`configure`). States older than
+        the episode's first tick (a plant's transient-local history) are skipped."""
         futures = {i: self._reset_clients[i].call_async(Trigger.Request()) for i in indices}
         self._spin_until(lambda: all(f.done() for f in futures.values()),
                          lambda: "plants " + ", ".join(self.namespaces[i] for i, f in
                                                        futures.items() if not f.done())
                          + " (reset)")
         for i, future in futures.items():
-            if not future.result().success:
-                raise JobError(f"plant {self.namespaces[i]} failed to reset: "
-                                   f"{future.result().message}")
-        self._spin_until(lambda: all(self._inbox[i] for i in indices),
+            response = future.result()
+            if not response.success:
+                raise JobError(f"plant {self.namespaces[i]} failed to reset: {response.message}")
+            self._last_tick[i] = node_tools.reset_tick(response.message) - 1
+        self._spin_until(lambda: all(self._collect(i, 1) for i in indices),
                          lambda: f"{self._silent(indices, 1)} (initial state after reset)")
         for i in indices:
-            self.state[i] = self._decode(self._inbox[i].popleft())
+            self.state[i] = self._pending[i].pop(0)
         return self.state[list(indices)]
+
+    def _collect(self, i, count):
+        """Move plant i's new states (ticks after the last one taken) from the inbox into
+        its pending list; True once ``count`` are pending."""
+        inbox, pending = self._inbox[i], self._pending[i]
+        while inbox and len(pending) < count:
+            tick, state, _ = self._codec.unpack(inbox.popleft())
+            if tick > self._last_tick[i]:
+                self._last_tick[i] = tick
+                pending.append(state)
+        return len(pending) >= count
 
     def advance(self, voltage, ticks, active=None):
         """Send one command to every (``active``) plant; returns the (ticks + 1, N, 4)
@@ -148,18 +161,14 @@ class RemotePlants:
         voltage = np.broadcast_to(voltage, self.num_envs)
         for i in commanded:
             self._publishers[i].publish(node_tools.pack_float64(float(voltage[i])))
-        self._spin_until(lambda: all(len(self._inbox[i]) >= ticks for i in commanded),
+        self._spin_until(lambda: all(self._collect(i, ticks) for i in commanded),
                          lambda: f"{self._silent(commanded, ticks)} (states after a command)")
         trajectory = np.repeat(self.state[None], ticks + 1, axis=0)
         for i in commanded:
-            inbox = self._inbox[i]
-            for k in range(1, ticks + 1):
-                trajectory[k, i] = self._decode(inbox.popleft())
+            trajectory[1:, i] = self._pending[i][:ticks]
+            del self._pending[i][:ticks]
         self.state = trajectory[-1].copy()
         return trajectory
-
-    def _decode(self, data):
-        return self._codec.unpack(data)[1]
 
     def destroy(self):
         for entity in self._publishers:

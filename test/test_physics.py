@@ -150,6 +150,9 @@ def test_wrap_angle_range():
     assert wrapped.min() >= -math.pi and wrapped.max() < math.pi
     np.testing.assert_allclose(np.cos(wrapped), np.cos(angles), atol=1e-12)
     assert physics.wrap_angle(math.pi) == -math.pi
+    just_below = np.nextafter(-math.pi, -4.0)       # (θ + π) % 2π rounds up to 2π here
+    for wrapped in (physics.wrap_angle(float(just_below)), physics.wrap_angle(just_below)):
+        assert -math.pi <= wrapped < math.pi
 
 
 def test_reset_distribution_and_hidden_step():

@@ -1,0 +1,222 @@
+"""``ros2 run rl_agent report RUN_OR_BAG… [--out DIR]``: runs → a markdown report with
+tables and PNG figures (thesis figures 7.1–7.9, C.1–C.2). No ROS.
+
+Runs are grouped into *conditions* (algorithm × intrinsic method × task); the seeds of a
+condition are its replicates. Per condition and epoch: mean with a 95 % confidence
+interval over seeds (Student t), and the median. Figures: return against epoch and
+against samples (perceived, i.e. extrinsic, and shadow for sparse tasks). Tables: final
+returns, samples used, wall time, and the time split between sampling, algorithm update
+and intrinsic reward.
+"""
+import argparse
+import json
+import math
+import os
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+
+from cartpole_sim import tasks
+from rl_agent.run_dir import RunDir, RunDirError
+
+# two-sided 95 % Student-t quantiles t_{0.975, df}, df = 1…30; beyond, the normal 1.96
+T_975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
+         2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064,
+         2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
+FINAL_EPOCHS = 10    # "final return" = mean over a run's last 10 epochs
+
+
+class ReportError(ValueError):
+    """Inputs that cannot be reported on."""
+
+
+def t_quantile(df):
+    return T_975[df - 1] if df <= len(T_975) else 1.96
+
+
+def mean_ci(values):
+    """(mean, half-width of the 95 % CI) over the first axis (seeds)."""
+    values = np.asarray(values, dtype=np.float64)
+    mean = values.mean(axis=0)
+    n = values.shape[0]
+    if n < 2:
+        return mean, np.full_like(mean, np.nan)
+    return mean, t_quantile(n - 1) * values.std(axis=0, ddof=1) / math.sqrt(n)
+
+
+@dataclass
+class Run:
+    path: str
+    algo: str
+    task: str
+    intrinsic: str
+    seed: int
+    rows: list
+
+    @property
+    def condition(self):
+        return (self.algo, self.intrinsic, self.task)
+
+    def column(self, key):
+        return np.array([row.get(key, np.nan) for row in self.rows], dtype=np.float64)
+
+
+def load_run(path):
+    """A run from a run directory (run.json + metrics.jsonl) or a bag written by the
+    recorder (its epoch-metrics topic and run metadata)."""
+    if path.endswith(".mcap"):
+        from rl_agent.bag import read_run_metrics
+        description, rows = read_run_metrics(path)
+    else:
+        run_dir = RunDir(path)
+        try:
+            description = run_dir.read_description()
+        except RunDirError as error:
+            raise ReportError(str(error)) from None
+        rows = run_dir.read_metrics()
+    if not rows:
+        raise ReportError(f"{path}: no epochs recorded yet")
+    intrinsic = description.get("intrinsic", {}).get("intrinsic", "none")
+    return Run(path, description["algo"], description["task"], intrinsic,
+               int(description["seed"]), rows)
+
+
+def condition_name(condition):
+    algo, intrinsic, task = condition
+    return f"{algo} + {intrinsic}" if intrinsic != "none" else f"{algo}", task
+
+
+def group(runs):
+    conditions = {}
+    for run in runs:
+        conditions.setdefault(run.condition, []).append(run)
+    return dict(sorted(conditions.items()))
+
+
+def epoch_statistics(runs, key):
+    """(epochs, mean, CI half-width, median) over the runs' common epochs."""
+    length = min(len(run.rows) for run in runs)
+    values = np.stack([run.column(key)[:length] for run in runs])
+    mean, half = mean_ci(values)
+    return np.arange(1, length + 1), mean, half, np.median(values, axis=0)
+
+
+def sample_statistics(runs, key, points=100):
+    """The same against samples: each run interpolated onto a common sample grid."""
+    ends = [run.column("total_samples") for run in runs]
+    grid = np.linspace(max(e[0] for e in ends), min(e[-1] for e in ends), points)
+    values = np.stack([np.interp(grid, e, run.column(key)) for e, run in zip(ends, runs)])
+    mean, half = mean_ci(values)
+    return grid, mean, half, np.median(values, axis=0)
+
+
+def summary_row(condition, runs):
+    """Final return (mean ± CI, median), shadow, samples, wall time and time split."""
+    finals = np.array([np.mean(run.column("return_mean")[-FINAL_EPOCHS:]) for run in runs])
+    shadows = np.array([np.mean(run.column("shadow_return_mean")[-FINAL_EPOCHS:])
+                        for run in runs])
+    mean, half = mean_ci(finals[:, None])
+    spec = tasks.get_task(condition[2])
+    split = {key: sum(np.nansum(run.column(key)) for run in runs)
+             for key in ("sample_time", "update_time", "intrinsic_time")}
+    total = sum(split.values()) or 1.0
+    return {
+        "algorithm": condition_name(condition)[0], "task": condition[2], "seeds": len(runs),
+        "epochs": min(len(run.rows) for run in runs),
+        "final_return": float(mean[0]), "ci95": float(half[0]),
+        "median": float(np.median(finals)),
+        "fraction": float(spec.fraction_of_max(mean[0])),
+        "shadow_return": float(np.mean(shadows)),
+        "samples": float(np.mean([run.rows[-1]["total_samples"] for run in runs])),
+        "wall_time": float(np.mean([run.rows[-1]["wall_time"] for run in runs])),
+        **{f"{key}_share": value / total for key, value in split.items()},
+    }
+
+
+def plot_curves(conditions, key, against, path, title):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    figure, axis = plt.subplots(figsize=(7, 4.2), dpi=110)
+    for condition, runs in conditions.items():
+        stats = epoch_statistics if against == "epoch" else sample_statistics
+        x, mean, half, median = stats(runs, key)
+        label = condition_name(condition)[0]
+        line, = axis.plot(x, mean, label=f"{label} (mean, n={len(runs)})")
+        if len(runs) > 1:
+            axis.fill_between(x, mean - half, mean + half, alpha=0.2, color=line.get_color())
+        axis.plot(x, median, linestyle="--", linewidth=0.8, color=line.get_color())
+    axis.set_xlabel("epoch" if against == "epoch" else "samples (agent steps)")
+    axis.set_ylabel("return" if key == "return_mean" else "shadow return (dense)")
+    axis.set_title(title)
+    axis.grid(alpha=0.3)
+    axis.legend(fontsize=8)
+    figure.tight_layout()
+    figure.savefig(path)
+    plt.close(figure)
+
+
+def markdown_table(rows):
+    header = ("| algorithm | seeds | epochs | final return (±95 % CI) | median | fraction of max "
+              "| shadow | samples | wall time s | sampling / update / intrinsic |\n"
+              "|---|---|---|---|---|---|---|---|---|---|\n")
+    lines = []
+    for r in rows:
+        ci = "" if math.isnan(r["ci95"]) else f" ± {r['ci95']:.1f}"
+        lines.append(
+            f"| {r['algorithm']} | {r['seeds']} | {r['epochs']} | {r['final_return']:.1f}{ci} "
+            f"| {r['median']:.1f} | {r['fraction']:.3f} | {r['shadow_return']:.1f} "
+            f"| {r['samples']:.0f} | {r['wall_time']:.1f} "
+            f"| {r['sample_time_share']:.0%} / {r['update_time_share']:.0%} / "
+            f"{r['intrinsic_time_share']:.0%} |")
+    return header + "\n".join(lines) + "\n"
+
+
+def write_report(runs, out):
+    """Write ``out/report.md``, ``out/summary.json`` and the figures; returns the md path."""
+    os.makedirs(out, exist_ok=True)
+    by_task = {}
+    for condition, members in group(runs).items():
+        by_task.setdefault(condition[2], {})[condition] = members
+    text = ["# Results\n", f"{len(runs)} runs. Final return = mean over each run's last "
+            f"{FINAL_EPOCHS} epochs; ± is the 95 % confidence interval over seeds "
+            "(Student t); curves show the mean (shaded: 95 % CI) and the median (dashed).\n"]
+    summary = []
+    for task_id, conditions in by_task.items():
+        spec = tasks.get_task(task_id)
+        rows = [summary_row(c, members) for c, members in conditions.items()]
+        summary.extend(rows)
+        text.append(f"\n## {task_id}\n\n{markdown_table(rows)}")
+        figures = [("return_mean", "epoch"), ("return_mean", "samples")]
+        if spec.sparse:
+            figures += [("shadow_return_mean", "epoch"), ("shadow_return_mean", "samples")]
+        for key, against in figures:
+            name = f"{task_id}-{key}-{against}.png"
+            kind = "perceived return" if key == "return_mean" else "shadow return"
+            plot_curves(conditions, key, against, os.path.join(out, name),
+                        f"{task_id}: {kind} against {against}")
+            text.append(f"\n![{task_id} {kind} against {against}]({name})\n")
+    path = os.path.join(out, "report.md")
+    with open(path, "w", encoding="utf-8") as handle:
+        handle.write("".join(text))
+    with open(os.path.join(out, "summary.json"), "w", encoding="utf-8") as handle:
+        json.dump(summary, handle, indent=2)
+    return path
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="ros2 run rl_agent report",
+                                     description="Markdown report with tables and figures "
+                                                 "from run directories and/or bags.")
+    parser.add_argument("inputs", nargs="+", help="run directories or .mcap bags")
+    parser.add_argument("--out", default="report", help="output directory (default: report)")
+    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        runs = [load_run(path) for path in args.inputs]
+        path = write_report(runs, args.out)
+    except (ReportError, OSError) as error:
+        print(f"report: error: {error}", file=sys.stderr)
+        return 2
+    print(f"report: {len(runs)} runs → {path}")
+    return 0
