@@ -2,9 +2,10 @@
 
 Children run in their own session, so a terminal's Ctrl-C reaches only the supervisor,
 which then stops every child in order: SIGINT, then SIGTERM, then SIGKILL, each after a
-grace period. A child killed with SIGKILL leaves Fast DDS shared-memory segments, which
+grace period; a supervisor killed outright takes its children with it (SIGTERM). A child killed with SIGKILL leaves Fast DDS shared-memory segments, which
 are cleaned up afterwards.
 """
+import ctypes
 import os
 import signal
 import subprocess
@@ -12,12 +13,28 @@ import sys
 import time
 
 STOP_SIGNALS = ((signal.SIGINT, 5.0), (signal.SIGTERM, 3.0), (signal.SIGKILL, 2.0))
+PR_SET_PDEATHSIG = 1
 
 
 def ros2_command(package, executable, *args):
     """argv of ``ros2 run package executable args…`` with this environment's ``ros2``."""
     ros2 = os.path.join(os.path.dirname(sys.executable), "ros2")
     return [ros2 if os.path.exists(ros2) else "ros2", "run", package, executable, *args]
+
+
+def _die_with_parent():
+    """In the child: get SIGTERM when the parent dies, even by SIGKILL (Linux prctl)."""
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except OSError:
+        pass
+
+
+def start_child(argv, **popen_args):
+    """Popen ``argv`` in its own session (a terminal's Ctrl-C reaches only the parent, which
+    stops its children in order) that is ended with SIGTERM if the parent dies."""
+    return subprocess.Popen(argv, start_new_session=True, preexec_fn=_die_with_parent,
+                            **popen_args)
 
 
 def clean_shared_memory():
@@ -38,7 +55,7 @@ class ProcessGroup:
         self.processes = {}
 
     def start(self, name, argv):
-        self.processes[name] = subprocess.Popen(argv, env=self.env, start_new_session=True)
+        self.processes[name] = start_child(argv, env=self.env)
         return self.processes[name]
 
     def __enter__(self):

@@ -29,7 +29,7 @@ import time
 import yaml
 
 from cartpole_sim import tasks
-from cartpole_sim.launch import ros2_command
+from cartpole_sim.launch import ros2_command, start_child
 from rl_agent import config as configs
 from rl_agent.report import load_run, write_report
 from rl_agent.run_dir import RunDir
@@ -132,8 +132,8 @@ class Grid:
         os.makedirs(self.grid["out"], exist_ok=True)
         for _ in range(1 + RETRIES):
             with open(log_path, "a", encoding="utf-8") as log:
-                process = subprocess.Popen(train_command(params), stdout=subprocess.PIPE,
-                                           stderr=log, text=True, start_new_session=True)
+                process = start_child(train_command(params), stdout=subprocess.PIPE,
+                                      stderr=log, text=True)
                 self.processes.append(process)
                 for line in process.stdout:
                     log.write(line)

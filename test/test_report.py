@@ -1,0 +1,135 @@
+"""Report (issue 6 item 3) on synthetic runs with known means, and the experiment grid
+(item 4): a tiny grid runs, is resumed after a kill, and reports."""
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from rl_agent import report
+from rl_agent.run_dir import EPOCH_FIELDS, RunDir
+
+ROS2 = os.path.join(os.path.dirname(sys.executable), "ros2")
+
+
+def _synthetic_run(path, algo, seed, final, epochs=12, intrinsic="none",
+                   task="CartpoleStabShort-v0"):
+    run = RunDir(str(path))
+    run.describe({"algo": algo, "task": task, "config": {}, "seed": seed,
+                  "intrinsic": {"intrinsic": intrinsic}})
+    for epoch in range(1, epochs + 1):
+        row = dict.fromkeys(EPOCH_FIELDS, 0.0)
+        row.update(epoch=epoch, return_mean=final * epoch / epochs if epoch < 3 else final,
+                   shadow_return_mean=final + 1.0, samples=100, total_samples=100 * epoch,
+                   sample_time=3.0, update_time=1.0, intrinsic_time=0.0, wall_time=4.0 * epoch)
+        run.append_metrics(row)
+
+
+def test_t_quantiles_and_confidence_interval_by_hand():
+    assert report.t_quantile(2) == 4.303 and report.t_quantile(100) == 1.96
+    mean, half = report.mean_ci(np.array([[10.0], [20.0], [30.0]]))
+    assert mean[0] == 20.0
+    assert half[0] == pytest.approx(4.303 * 10.0 / math.sqrt(3))      # s = 10, n = 3
+
+
+def test_report_tables_and_figures_on_known_runs(tmp_path):
+    for seed, final in enumerate((10.0, 20.0, 30.0)):
+        _synthetic_run(tmp_path / f"trpo{seed}", "trpo", seed, final)
+    for seed, final in enumerate((100.0, 110.0)):
+        _synthetic_run(tmp_path / f"ppo{seed}", "ppo", seed, final, intrinsic="surprisal")
+    runs = [report.load_run(str(p)) for p in sorted(tmp_path.iterdir())]
+    path = report.write_report(runs, str(tmp_path / "out"))
+    summary = {row["algorithm"]: row for row in
+               json.loads((tmp_path / "out" / "summary.json").read_text())}
+    trpo, ppo = summary["trpo"], summary["ppo + surprisal"]
+    assert trpo["seeds"] == 3 and trpo["final_return"] == pytest.approx(20.0)
+    # the last 10 of 12 epochs all hold the final value
+    assert trpo["ci95"] == pytest.approx(4.303 * 10.0 / math.sqrt(3))
+    assert trpo["median"] == 20.0 and trpo["fraction"] == pytest.approx(20.0 / 20000)
+    assert trpo["shadow_return"] == pytest.approx(21.0)
+    assert trpo["samples"] == 1200 and trpo["wall_time"] == 48.0
+    assert trpo["sample_time_share"] == pytest.approx(0.75)
+    assert ppo["final_return"] == pytest.approx(105.0)
+    assert ppo["ci95"] == pytest.approx(12.706 * math.sqrt(50.0) / math.sqrt(2))
+    text = open(path).read()
+    assert "| trpo | 3 | 12 | 20.0 ± 24.8 | 20.0 |" in text
+    for figure in ("return_mean-epoch", "return_mean-samples"):
+        png = tmp_path / "out" / f"CartpoleStabShort-v0-{figure}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_report_cli_errors_are_one_line(tmp_path):
+    result = subprocess.run([ROS2, "run", "rl_agent", "report", str(tmp_path / "missing")],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    assert result.stderr.startswith("report: error:") and "Traceback" not in result.stderr
+
+
+GRID = """out: grid
+algorithms: [trpo, ppo]
+intrinsic: [none, prediction_error]
+tasks: [CartpoleStabShort-v0]
+seeds: [0, 1]
+epochs: 3
+parallel: 2
+train: {episodes_per_update: 2, train_v_iters: 3}
+"""
+
+
+def _experiment(grid_file, **kwargs):
+    return subprocess.Popen([ROS2, "run", "rl_agent", "experiment", str(grid_file)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True, **kwargs)
+
+
+def _wait_until_no_process_mentions(text, timeout=60):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        found = subprocess.run(["pgrep", "-f", text], capture_output=True).returncode == 0
+        if not found:
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"processes mentioning {text} still run after {timeout} s")
+
+
+def test_grid_runs_resumes_after_a_kill_and_reports(tmp_path):
+    grid_file = tmp_path / "grid.yaml"
+    grid_file.write_text(GRID)
+    first = _experiment(grid_file)
+    deadline = time.monotonic() + 240
+    out = tmp_path / "grid"
+    while time.monotonic() < deadline:
+        done = [d for d in out.glob("*-seed*") if d.is_dir()
+                and len(RunDir(str(d)).read_metrics()) >= 3] if out.exists() else []
+        if len(done) >= 2:
+            break
+        time.sleep(0.2)
+    os.killpg(first.pid, signal.SIGKILL)      # the grid; its children get SIGTERM from the kernel
+    first.wait(30)
+    _wait_until_no_process_mentions(str(out))
+    finished_before = sum(1 for d in out.glob("*-seed*")
+                          if d.is_dir() and len(RunDir(str(d)).read_metrics()) >= 3)
+    assert 2 <= finished_before < 8
+    second = _experiment(grid_file)
+    output, _ = second.communicate(timeout=400)
+    assert second.returncode == 0, output
+    assert output.splitlines()[0].startswith(f"[experiment] {finished_before}/8 done")
+    assert "[experiment] 8/8 done" in output
+    summary = json.loads((out / "report" / "summary.json").read_text())
+    assert sorted(row["algorithm"] for row in summary) == [
+        "ppo", "ppo + prediction_error", "trpo", "trpo + prediction_error"]
+    assert all(row["seeds"] == 2 and row["epochs"] == 3 for row in summary)
+
+
+def test_grid_file_errors_name_the_key(tmp_path):
+    grid_file = tmp_path / "grid.yaml"
+    grid_file.write_text(GRID.replace("algorithms: [trpo, ppo]", "algorithms: [trpo, sac]"))
+    result = subprocess.run([ROS2, "run", "rl_agent", "experiment", str(grid_file)],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    assert "algorithms has 'sac'; valid: trpo, ppo, dqn, ddpg" in result.stderr
