@@ -2,8 +2,9 @@
 
     ros2 run rl_agent system --ros-args -p num_plants:=2 -p algo:=trpo -p epochs:=20
 
-Starts ``num_plants`` simulator processes (namespaces ``/cartpole_0 … /cartpole_{N-1}``)
-and the train node on them, supervises all of them, and stops all of them cleanly on
+Starts ``num_plants`` simulator processes (namespaces ``/cartpole_0 … /cartpole_{N-1}``),
+the intrinsic-reward node when ``intrinsic`` asks for one (over ROS), and the train node
+on them, supervises all of them, and stops all of them cleanly on
 Ctrl-C or when any one fails. Its own parameters: ``num_plants`` (2), ``sim_model``
 (``quanser_v19``). Every other ``-p name:=value`` goes to the train node (``algo``,
 ``task``, ``epochs``, ``seed``, ``out``, config keys …); ``plants`` is set here.
@@ -41,7 +42,8 @@ def parse_parameters(argv):
 
 
 def commands(parameters):
-    """(sim argvs, train argv) for the given parameters."""
+    """{name: argv} of every process: the sims, the IM node when the training asks for
+    intrinsic rewards over ROS, and the train node (last)."""
     own = {k: parameters.pop(k, default) for k, default in OWN_PARAMETERS.items()}
     try:
         num_plants = int(own["num_plants"])
@@ -58,10 +60,16 @@ def commands(parameters):
     namespaces = [f"/cartpole_{i}" for i in range(num_plants)]
     sims = [ros2_command("cartpole_sim", "sim", "--ros-args", "-r", f"__ns:={ns}",
                          "-p", f"model:={own['sim_model']}") for ns in namespaces]
+    processes = {f"sim_{i}": argv for i, argv in enumerate(sims)}
+    method = parameters.get("intrinsic", "none")
+    if method != "none" and parameters.get("intrinsic_transport", "ros") == "ros":
+        processes["intrinsic_reward"] = ros2_command("intrinsic_reward", "node", "--ros-args",
+                                                     "-p", f"method:={method}")
     train_parameters = {**DEFAULT_TRAIN, **parameters, "plants": f"[{', '.join(namespaces)}]"}
-    train = ros2_command("rl_agent", "train", "--ros-args",
-                         *[arg for k, v in train_parameters.items() for arg in ("-p", f"{k}:={v}")])
-    return sims, train
+    processes["train"] = ros2_command(
+        "rl_agent", "train", "--ros-args",
+        *[arg for k, v in train_parameters.items() for arg in ("-p", f"{k}:={v}")])
+    return processes
 
 
 def main(argv=None):
@@ -70,14 +78,13 @@ def main(argv=None):
         print(USAGE + "\n" + __doc__)
         return 0
     try:
-        sims, train = commands(parse_parameters(argv))
+        processes = commands(parse_parameters(argv))
     except UsageError as error:
         print(f"system: error: {error}\n{USAGE}", file=sys.stderr)
         return 2
     with ProcessGroup() as group:
-        for i, argv_sim in enumerate(sims):
-            group.start(f"sim_{i}", argv_sim)
-        group.start("train", train)
+        for name, process_argv in processes.items():
+            group.start(name, process_argv)
         code = group.wait("train")
     print(f"system: finished with exit code {code}", flush=True)
     return code

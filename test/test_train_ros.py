@@ -3,6 +3,7 @@ started through ``ros2 run``; ros and local transports agree; failures are clear
 a killed run resumes."""
 import json
 import signal
+import subprocess
 
 import pytest
 
@@ -94,3 +95,29 @@ def test_bad_train_parameters_are_one_line_errors(ros_launch, tmp_path, params, 
     assert train.wait(60) == 2
     assert message in train.stderr() and "Traceback" not in train.stderr()
     assert len(train.stderr().strip().splitlines()) == 1
+
+
+def _system_children():
+    found = subprocess.run(["pgrep", "-f", "__ns:=/cartpole_[0-9] -p model:="],
+                           capture_output=True, text=True)
+    return found.stdout.split()
+
+
+def test_system_command_trains_and_leaves_nothing_behind(ros_launch, tmp_path):
+    system = ros_launch("rl_agent", "system", params={
+        "num_plants": 2, "algo": "ppo", "epochs": 2, "out": str(tmp_path / "sys"),
+        "episodes_per_update": 2, "train_v_iters": 2})
+    assert system.wait(TRAIN_TIMEOUT) == 0, system.output()
+    assert "epoch 2/2" in system.stdout() and "system: finished with exit code 0" in system.stdout()
+    assert len(_metrics(tmp_path / "sys")) == 2
+    assert _system_children() == []
+
+
+def test_system_command_stops_everything_on_ctrl_c(ros_launch, tmp_path):
+    system = ros_launch("rl_agent", "system", params={
+        "num_plants": 2, "algo": "ppo", "epochs": 1000, "out": str(tmp_path / "sys")})
+    system.wait_for_output(r"epoch 1/1000", timeout=TRAIN_TIMEOUT)
+    assert len(_system_children()) == 2
+    system._signal(signal.SIGINT)
+    assert system.wait(60) == 130
+    assert _system_children() == []
