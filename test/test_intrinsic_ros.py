@@ -1,0 +1,117 @@
+"""The IM node over DDS (issue 5): answers, refuses malformed batches with an error, gives
+the same rewards as in-process, every algorithm trains with each method over ROS, and a
+dead IM node is a clear timeout error."""
+import json
+
+import numpy as np
+from std_msgs.msg import Float64MultiArray
+
+from intrinsic_reward import protocol
+from intrinsic_reward.methods import METHODS, IntrinsicRewarder
+from rl_agent.algorithms import ALGORITHM_CLASSES
+
+TRAIN_TIMEOUT = 240.0
+FAST = {"epochs": 1, "task": "CartpoleStabShort-v0"}
+FAST_BY_ALGO = {"trpo": {"train_v_iters": 2, "episodes_per_update": 2},
+                "ppo": {"train_v_iters": 2, "episodes_per_update": 2},
+                "dqn": {"batch_size": 16}, "ddpg": {"batch_size": 16}}
+
+
+def _metrics(out):
+    return [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+
+
+def _im_node(ros_launch, method):
+    node = ros_launch("intrinsic_reward", "node", params={"method": method},
+                      label=f"im_{method}")
+    node.wait_for_output(r"ready:")
+    return node
+
+
+def _client(ros_node):
+    client = ros_node("im_test_client", namespace="/train")
+    answers = []
+    publisher = client.node.create_publisher(Float64MultiArray, "/train/transitions", 10)
+    client.node.create_subscription(Float64MultiArray, "/train/rewards",
+                                    lambda msg: answers.append(msg), 10)
+    client.wait_for_subscribers(publisher)
+    client.wait_for_publishers("/train/rewards")
+    return client, publisher, answers
+
+
+def _batch(rng, n=50):
+    obs, next_obs = rng.normal(size=(n, 5)), rng.normal(size=(n, 5))
+    return obs, rng.uniform(-5, 5, (n, 1)), next_obs, rng.uniform(0, 2, n)
+
+
+def test_node_answers_like_in_process_and_refuses_malformed_batches(ros_launch, ros_node):
+    node = _im_node(ros_launch, "prediction_error")
+    client, publisher, answers = _client(ros_node)
+    rng = np.random.default_rng(0)
+    local = IntrinsicRewarder("prediction_error", 5, 1, seed=4)
+    for batch_id in range(3):
+        obs, actions, next_obs, r_ex = _batch(rng)
+        publisher.publish(protocol.pack_transitions(batch_id, "prediction_error", obs, actions,
+                                                    next_obs, r_ex, 0.3, 4, False))
+        client.spin_until(lambda: len(answers) == batch_id + 1, message="rewards")
+        got_id, got_ex, got_im, got_aug = protocol.unpack_rewards(answers[-1])
+        r_im, r_aug = local(obs, actions, next_obs, r_ex, 0.3)
+        assert got_id == batch_id
+        np.testing.assert_array_equal(got_ex, r_ex)
+        np.testing.assert_array_equal(got_im, r_im)
+        np.testing.assert_array_equal(got_aug, r_aug)
+
+    bad = protocol.pack_transitions(7, "prediction_error", *_batch(rng), 0.3, 4, False)
+    wrong_width = Float64MultiArray(data=list(bad.data)[:-1])
+    with_nan = Float64MultiArray(data=list(bad.data))
+    with_nan.data[20] = float("nan")
+    other_method = protocol.pack_transitions(8, "surprisal", *_batch(rng), 0.3, 4, False)
+    for message, why in ((wrong_width, "do not make rows of width 12"),
+                         (with_nan, "NaN"), (other_method, "computes prediction_error")):
+        count = len(answers)
+        publisher.publish(message)
+        client.spin_until(lambda: len(answers) > count, message="error answer")
+        try:
+            protocol.unpack_rewards(answers[-1])
+            raise AssertionError("a malformed batch was answered with rewards")
+        except protocol.ProtocolError as error:
+            assert why in str(error)
+    assert node.alive
+    assert "refused batch" in node.output()
+
+
+def _train(ros_launch, out, label, algo, **params):
+    return ros_launch("rl_agent", "train", label=label, params={
+        "plants": "[/cartpole_0, /cartpole_1]", "seed": 2, "out": str(out), "algo": algo,
+        **FAST, **FAST_BY_ALGO.get(algo, {}), **params})
+
+
+def test_every_algorithm_trains_with_each_method_over_ros(ros_launch, tmp_path):
+    for i in range(2):
+        ros_launch("cartpole_sim", "sim", remaps={"__ns": f"/cartpole_{i}"},
+                   label=f"sim_{i}").wait_for_output(r"ready:")
+    for method in METHODS:
+        node = _im_node(ros_launch, method)
+        for algo in ALGORITHM_CLASSES:
+            out = tmp_path / f"{algo}-{method}"
+            train = _train(ros_launch, out, f"{algo}_{method}", algo=algo, intrinsic=method)
+            assert train.wait(TRAIN_TIMEOUT) == 0, train.output()
+            row = _metrics(out)[-1]
+            assert row["intrinsic_time"] > 0 and np.isfinite(row["r_im_mean"])
+        node.stop()
+    # the ROS rewards are the in-process ones: same returns, same mean R_im
+    local = _train(ros_launch, tmp_path / "local", "ppo_local", algo="ppo",
+                   intrinsic="surprisal", intrinsic_transport="local")
+    assert local.wait(TRAIN_TIMEOUT) == 0, local.output()
+    ros_row, local_row = _metrics(tmp_path / "ppo-surprisal")[-1], _metrics(tmp_path / "local")[-1]
+    for key in ("return_mean", "r_im_mean", "samples"):
+        assert ros_row[key] == local_row[key], key
+
+
+def test_a_dead_im_node_gives_a_timeout_error(ros_launch, tmp_path):
+    train = _train(ros_launch, tmp_path / "r", "train", algo="ppo", transport="local",
+                   intrinsic="prediction_error", timeout=3.0)
+    assert train.wait(TRAIN_TIMEOUT) == 1
+    error = train.stderr().strip().splitlines()[-1]
+    assert error.startswith("train: error: intrinsic reward node") and "3 s" in error
+    assert "Traceback" not in train.output()
