@@ -85,7 +85,7 @@ SCHEMA = {
     "double_dqn": Key("bool", False, ("dqn",), "Double-DQN targets"),
     "target_network_update_factor": Key("float", 0.001, ("ddpg",), "soft update τ (eq. 3.10)"),
     "ou_theta": Key("float", 0.15, ("ddpg",), "Ornstein–Uhlenbeck mean reversion θ"),
-    "ou_sigma": Key("float", 0.2, ("ddpg",), "Ornstein–Uhlenbeck σ (fraction of the range)"),
+    "ou_sigma": Key("float", 0.2, ("ddpg",), "Ornstein–Uhlenbeck σ, a fraction of half the action range"),
 }
 
 

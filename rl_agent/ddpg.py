@@ -17,7 +17,7 @@ from torch import nn
 
 from rl_agent.networks import mlp
 from rl_agent.noise import OrnsteinUhlenbeck
-from rl_agent.off_policy import OffPolicyAgent
+from rl_agent.off_policy import OffPolicyAgent, adam
 
 
 def ddpg_target(rewards, next_q_target, terminated, gamma):
@@ -45,18 +45,16 @@ class Critic(nn.Module):
 
 
 class DDPG(OffPolicyAgent):
-    def __init__(self, config, obs_size, act_size=1, seed=0):
+    def __init__(self, config, obs_size, act_size=1, seed=0, intrinsic=None):
         super().__init__(config, obs_size, seed, action_shape=(act_size,),
-                         action_dtype=np.float32)
+                         action_dtype=np.float32, intrinsic=intrinsic)
         hidden, activation = config["hidden_shape"], config["activation"]
         self.actor = mlp([obs_size, *hidden, act_size], activation, output_activation="Tanh")
         self.critic = Critic(obs_size, act_size, hidden, activation)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(),
-                                                lr=config["l_rate_actor"])
-        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(),
-                                                 lr=config["l_rate_critic"])
+        self.actor_optimizer = adam(self.actor.parameters(), config["l_rate_actor"])
+        self.critic_optimizer = adam(self.critic.parameters(), config["l_rate_critic"])
         self.noise = OrnsteinUhlenbeck(0, config["ou_theta"], config["ou_sigma"])
         low, high = config["action_space"]
         self.action_centre, self.action_half_range = (high + low) / 2.0, (high - low) / 2.0
@@ -78,6 +76,9 @@ class DDPG(OffPolicyAgent):
     def act_deterministic(self, obs):
         """μ(s) in volts, (N, 1)."""
         return self.voltages(self.mu(obs).numpy())
+
+    def applied_actions(self, stored):
+        return self.voltages(stored.double().numpy())
 
     def start_episodes(self, mask):
         if len(self.noise.x) != len(mask):

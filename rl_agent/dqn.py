@@ -12,7 +12,7 @@ import torch
 
 from rl_agent.networks import mlp
 from rl_agent.noise import EpsilonGreedy
-from rl_agent.off_policy import OffPolicyAgent
+from rl_agent.off_policy import OffPolicyAgent, adam
 
 
 def dqn_target(rewards, next_q_target, terminated, gamma, next_q_online=None):
@@ -40,13 +40,14 @@ def td_loss(q, y, criterion):
 
 
 class DQN(OffPolicyAgent):
-    def __init__(self, config, obs_size, act_size=1, seed=0):
-        super().__init__(config, obs_size, seed, action_shape=(), action_dtype=np.int64)
+    def __init__(self, config, obs_size, act_size=1, seed=0, intrinsic=None):
+        super().__init__(config, obs_size, seed, action_shape=(), action_dtype=np.int64,
+                         intrinsic=intrinsic)
         self.voltages = np.asarray(config["actions"], dtype=np.float64)
         sizes = [obs_size, *config["hidden_shape"], len(self.voltages)]
         self.q = mlp(sizes, config["activation"])
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
-        self.optimizer = torch.optim.Adam(self.q.parameters(), lr=config["l_rate"])
+        self.optimizer = adam(self.q.parameters(), config["l_rate"])
         self.exploration = EpsilonGreedy(config["epsilon"], config["epsilon_decay"],
                                          config["epsilon_min"])
 
@@ -62,6 +63,9 @@ class DQN(OffPolicyAgent):
     def act_deterministic(self, obs):
         """Greedy voltages (N, 1)."""
         return self.voltages[self.greedy(obs).numpy()][:, None]
+
+    def applied_actions(self, stored):
+        return self.voltages[stored.numpy()][:, None]
 
     def update(self, batch, rewards):
         cfg = self.config

@@ -14,9 +14,10 @@ holds that many), then calls :meth:`OffPolicyAgent.after_step` (DQN: hard target
 every ``steps_between_frozen_network_updates`` steps). N plants therefore change the
 wall time, not the number of updates per sample.
 
-The reward an update learns from comes from ONE place, :meth:`update_rewards` (the
-batch's extrinsic rewards): intrinsic motivation overrides it (thesis option 1, rewards
-computed per algorithm update); its time is reported as ``intrinsic_time``.
+The reward an update learns from comes from ONE place, :meth:`update_rewards`: the
+batch's extrinsic rewards, or with an ``intrinsic`` source (rl_agent.intrinsic) R_aug =
+R_ex + C·R_im of the sampled batch (eq. 4.1; thesis option 1, rewards computed per
+algorithm update). Its time is reported as ``intrinsic_time``.
 """
 import time
 
@@ -27,18 +28,26 @@ from rl_agent.replay_buffer import ReplayBuffer
 from rl_agent.trainer import EpochResult
 
 
+def adam(parameters, lr):
+    """Adam, fused (one kernel per step: about half the optimiser time of the default at
+    these network sizes on one CPU thread)."""
+    return torch.optim.Adam(parameters, lr=lr, fused=True)
+
+
 class OffPolicyAgent:
     """Replay buffer, counters, the episode loop, timing and checkpoints; an algorithm
     adds :meth:`explore`, :meth:`act_deterministic`, :meth:`update` and its state."""
 
-    def __init__(self, config, obs_size, seed, action_shape, action_dtype):
+    def __init__(self, config, obs_size, seed, action_shape, action_dtype, intrinsic=None):
         self.config = config
+        self.intrinsic = intrinsic
         self.generator = torch.Generator().manual_seed(int(seed))
         torch.manual_seed(int(seed))          # network initialisation
         self.buffer = ReplayBuffer(config["replay_storage_size"], obs_size, action_shape,
                                    action_dtype)
         self.steps = 0                        # agent steps stored, over all plants
         self.updates = 0                      # gradient updates made
+        self._intrinsic_figures = []          # (mean r_im, C) per update of this epoch
 
     # -- what an algorithm provides ---------------------------------------------------------
     def explore(self, obs):
@@ -47,6 +56,10 @@ class OffPolicyAgent:
         raise NotImplementedError
 
     def act_deterministic(self, obs):
+        raise NotImplementedError
+
+    def applied_actions(self, stored):
+        """Stored actions of a batch (tensor) → the voltages applied, (B, 1) float64."""
         raise NotImplementedError
 
     def update(self, batch, rewards):
@@ -75,9 +88,15 @@ class OffPolicyAgent:
         return self.explore(obs)[1][:, None]
 
     def update_rewards(self, batch):
-        """The rewards an update learns from (extrinsic by default; override for intrinsic
-        motivation, eq. 4.1)."""
-        return batch.rewards
+        """The rewards an update learns from: extrinsic, or R_ex + C·R_im (eq. 4.1) from the
+        intrinsic source, computed on this batch (thesis option 1)."""
+        if self.intrinsic is None:
+            return batch.rewards
+        r_im, r_aug, scale = self.intrinsic.augment(
+            batch.obs.double().numpy(), self.applied_actions(batch.actions),
+            batch.next_obs.double().numpy(), batch.rewards.double().numpy())
+        self._intrinsic_figures.append((float(np.mean(r_im)), float(scale)))
+        return torch.as_tensor(r_aug, dtype=torch.float32)
 
     def run_epoch(self, env):
         n = env.num_envs
@@ -86,7 +105,7 @@ class OffPolicyAgent:
         self.start_episodes(active.copy())
         returns, shadow, lengths = np.zeros(n), np.zeros(n), np.zeros(n, dtype=np.int64)
         sample_time = update_time = intrinsic_time = 0.0
-        figures = []
+        figures, self._intrinsic_figures = [], []
         while active.any():
             start = time.perf_counter()
             stored, voltages = self.explore(obs)
@@ -134,18 +153,27 @@ class OffPolicyAgent:
         out = {"updates": float(len(per_update)), "buffer_size": float(len(self.buffer))}
         for key in (per_update[0] if per_update else {}):
             out[key] = float(np.mean([f[key] for f in per_update]))
+        if self._intrinsic_figures:
+            out["r_im_mean"], out["intrinsic_scale"] = np.mean(self._intrinsic_figures, axis=0)
         out.update(self.epoch_figures())
-        return out
+        return {k: float(v) for k, v in out.items()}
 
     # -- checkpoints: plain tensors only (torch.load(..., weights_only=True)) -------------------
+    def _parts(self):
+        parts = self.modules()
+        if self.intrinsic is not None:
+            parts["intrinsic"] = self.intrinsic
+        return parts
+
     def state_dict(self):
         return {"buffer": self.buffer.state_dict(), "generator": self.generator.get_state(),
                 "counters": torch.tensor([self.steps, self.updates]),
-                **{name: part.state_dict() for name, part in self.modules().items()}}
+                **{name: part.state_dict() for name, part in self._parts().items()}}
 
     def load_state_dict(self, state):
         self.buffer.load_state_dict(state["buffer"])
         self.generator.set_state(state["generator"])
         self.steps, self.updates = (int(v) for v in state["counters"])
-        for name, part in self.modules().items():
-            part.load_state_dict(state[name])
+        for name, part in self._parts().items():
+            if name in state or name != "intrinsic":   # a run started without one: fresh
+                part.load_state_dict(state[name])

@@ -44,13 +44,16 @@ class ReplayBuffer:
         return self.size
 
     def add(self, obs, actions, rewards, next_obs, terminated, truncated):
-        """Append k transitions (arrays with a leading axis k), wrapping around."""
-        rows = (self.position + np.arange(len(rewards))) % self.capacity
+        """Append k transitions (arrays with a leading axis k), wrapping around; of more
+        than ``capacity`` at once, the last ``capacity`` are kept."""
+        k = len(rewards)
+        keep = slice(max(0, k - self.capacity), k)
+        rows = (self.position + np.arange(k)[keep]) % self.capacity
         for name, values in zip(FIELDS, (obs, actions, rewards, next_obs, terminated,
                                          truncated)):
-            getattr(self, name)[rows] = values
-        self.position = int((self.position + len(rewards)) % self.capacity)
-        self.size = min(self.size + len(rewards), self.capacity)
+            getattr(self, name)[rows] = np.asarray(values)[keep]
+        self.position = int((self.position + k) % self.capacity)
+        self.size = min(self.size + k, self.capacity)
 
     def sample(self, batch_size, generator):
         """``batch_size`` transitions drawn uniformly, with replacement, from the filled rows."""

@@ -1,0 +1,228 @@
+"""Helpers shared by the training benchmarks (train_speed, stab_reproduction,
+sb3_comparison): one torch thread, the thesis configs and agents, run summaries, sim
+processes on a private ROS domain, and the JSON result files.
+
+Not a library module: the scripts put ``benchmarks/`` on ``sys.path`` by running from it.
+"""
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import contextlib  # noqa: E402
+import fcntl  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import signal  # noqa: E402
+import statistics  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import torch  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS_DIR = ROOT / "benchmarks" / "results"
+PREFERRED_DOMAINS = range(90, 100)        # the benchmarks' own ROS domains first …
+ALL_DOMAINS = range(1, 102)               # … then any of test/conftest.py's free ones
+DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "quanser_im_ros_domains"
+SIM_READY_TIMEOUT = 60.0                  # s; generous, the machine is shared
+THESIS_CONFIGS = {"trpo": "trpoSwingup", "ppo": "ppoSwingupNormal3"}
+
+
+def use_one_thread():
+    """One torch thread (the benchmarks measure single-core work on a shared machine)."""
+    torch.set_num_threads(1)
+
+
+# --- agents ------------------------------------------------------------------------------------
+
+def load_config(algo, **overrides):
+    """The thesis config of ``algo`` (``trpo`` | ``ppo``), with config-key overrides."""
+    from rl_agent import config as configs
+    config = configs.load(THESIS_CONFIGS[algo])
+    return configs.override(config, overrides) if overrides else config
+
+
+def make_agent(algo, config, env, seed):
+    """An agent of ``algo`` for ``env`` (a VecTaskEnv), seeded like the train node does."""
+    from rl_agent.algorithms import ALGORITHM_CLASSES
+    return ALGORITHM_CLASSES[algo](config, env.spec.observation_size, 1, seed=seed)
+
+
+def plant_names(count):
+    """``/cartpole_0 … /cartpole_{count-1}``: the sim namespaces the benchmarks use."""
+    return [f"/cartpole_{i}" for i in range(count)]
+
+
+EVALUATION_SEED = 10_000        # evaluation episodes start from seeds 10000, 10001, …
+
+
+def evaluate_policy(task, act, episodes, seed=EVALUATION_SEED):
+    """Returns of ``episodes`` episodes of a deterministic policy ``act(obs (d,)) ->
+    action (1,)`` through the Gymnasium adapter; episode i starts from ``reset(seed=seed +
+    i)``, so every policy evaluated here meets the same start states."""
+    import gymnasium
+
+    import cartpole_sim.gym_env  # noqa: F401  (registers the task ids)
+    env = gymnasium.make(task)
+    returns = []
+    for episode in range(episodes):
+        obs, _ = env.reset(seed=seed + episode)
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(act(obs))
+            total += reward
+            done = terminated or truncated
+        returns.append(total)
+    env.close()
+    return returns
+
+
+# --- figures ------------------------------------------------------------------------------------
+
+def median(values):
+    return statistics.median(values) if values else float("nan")
+
+
+def rate(samples, seconds):
+    """Samples per second, NaN for no time."""
+    return samples / seconds if seconds > 0 else float("nan")
+
+
+def load_average():
+    """The 1-minute load average (the machine's 2 cores are shared with other work)."""
+    return round(os.getloadavg()[0], 2)
+
+
+def machine():
+    """Where and under what load a result was measured."""
+    import numpy
+    return {"python": platform.python_version(), "platform": platform.platform(),
+            "cpus": os.cpu_count(), "torch": torch.__version__, "numpy": numpy.__version__,
+            "torch_threads": torch.get_num_threads(), "load_average_1min": load_average()}
+
+
+def print_table(headers, rows):
+    """A plain fixed-width table (values already formatted as strings)."""
+    widths = [max(len(str(h)), *(len(str(r[i])) for r in rows)) for i, h in enumerate(headers)]
+    line = "  ".join(f"{{:>{w}}}" for w in widths)
+    print(line.format(*headers))
+    print(line.format(*("-" * w for w in widths)))
+    for row in rows:
+        print(line.format(*row))
+
+
+def command_line(script, argv=None):
+    """``python benchmarks/<script> args…``: the command that produced a result."""
+    args = sys.argv[1:] if argv is None else list(argv)
+    return " ".join(["python", f"benchmarks/{Path(script).name}", *args])
+
+
+def write_results(name, data):
+    """Write ``benchmarks/results/<name>.json`` (with the machine and its load at the end)
+    and return its path."""
+    RESULTS_DIR.mkdir(parents=True, exist_ok=True)
+    path = RESULTS_DIR / f"{name}.json"
+    document = {**data, "machine": machine(), "written": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(document, indent=2) + "\n")
+    os.replace(tmp, path)
+    print(f"wrote {path.relative_to(ROOT)}")
+    return path
+
+
+# --- ROS: a private domain, sim processes, an in-process node ----------------------------------------
+
+def acquire_ros_domain():
+    """(domain, lock handle): a ROS_DOMAIN_ID no other run holds, with the flock scheme of
+    test/conftest.py (so tests and benchmarks never share one). Keep the handle open."""
+    DOMAIN_LOCK_DIR.mkdir(exist_ok=True)
+    candidates = list(PREFERRED_DOMAINS) + [d for d in ALL_DOMAINS if d not in PREFERRED_DOMAINS]
+    for domain in candidates:
+        handle = open(DOMAIN_LOCK_DIR / f"{domain}.lock", "w")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return domain, handle
+        except OSError:
+            handle.close()
+    raise RuntimeError(f"no free ROS domain in {ALL_DOMAINS.start}..{ALL_DOMAINS.stop - 1}")
+
+
+class SimProcesses:
+    """``count`` sims (``ros2 run cartpole_sim sim``, namespaces :func:`plant_names`) on
+    ``domain``, each in its own session with its output in a log file. A context manager:
+    leaving it stops every sim (SIGINT, then SIGTERM, then SIGKILL, then ``fastdds shm
+    clean`` if one had to be killed)."""
+
+    def __init__(self, count, domain, log_dir):
+        from cartpole_sim.launch import ros2_command
+        self.env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
+                        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1",
+                        RCUTILS_COLORIZED_OUTPUT="0")
+        self.logs = [Path(log_dir) / f"sim_{i}.log" for i in range(count)]
+        self.processes = []
+        for namespace, log in zip(plant_names(count), self.logs):
+            with open(log, "wb") as out:
+                self.processes.append(subprocess.Popen(
+                    ros2_command("cartpole_sim", "sim", "--ros-args", "-r", f"__ns:={namespace}"),
+                    env=self.env, stdout=out, stderr=subprocess.STDOUT,
+                    stdin=subprocess.DEVNULL, start_new_session=True))
+
+    def wait_ready(self, timeout=SIM_READY_TIMEOUT):
+        """Wait until every sim printed its ``ready:`` line; RuntimeError otherwise."""
+        deadline = time.monotonic() + timeout
+        for process, log in zip(self.processes, self.logs):
+            while "ready:" not in log.read_text(errors="replace"):
+                if process.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError(f"sim did not start ({log}):\n"
+                                       + log.read_text(errors="replace")[-2000:])
+                time.sleep(0.05)
+        return self
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+    def stop(self):
+        from cartpole_sim.launch import STOP_SIGNALS, clean_shared_memory
+        killed = False
+        for signum, grace in STOP_SIGNALS:
+            running = [p for p in self.processes if p.poll() is None]
+            if not running:
+                break
+            for process in running:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(process.pid, signum)
+            killed = signum == signal.SIGKILL
+            deadline = time.monotonic() + grace
+            while time.monotonic() < deadline and any(p.poll() is None for p in running):
+                time.sleep(0.05)
+        if killed:
+            clean_shared_memory()
+
+
+@contextlib.contextmanager
+def ros_client(domain, name="benchmark"):
+    """(node, executor) of this process on ``domain`` (an own rclpy context), like the
+    train node's; destroyed on exit."""
+    import rclpy
+    from rclpy.node import Node
+
+    from cartpole_sim.node_tools import make_executor
+    os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    context = rclpy.Context()
+    context.init(domain_id=domain)
+    node = Node(name, context=context)
+    executor = make_executor(context=context)
+    executor.add_node(node)
+    try:
+        yield node, executor
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        context.try_shutdown()
