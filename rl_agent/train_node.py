@@ -82,6 +82,18 @@ def config_overrides(node, known):
     return overrides
 
 
+RESEED_STRIDE = 1_000_003    # plant seeds of a resumed run: seed + stride · epochs done
+
+
+def plant_seed(seed, run_dir):
+    """The seed plants are (re)seeded with: ``seed`` for a new run. A resumed run's remote
+    plants would otherwise replay the first epochs' start states, so they get
+    ``seed + RESEED_STRIDE · epochs done``; in-process plants ignore it on resume (their
+    generators come back from the checkpoint and continue exactly)."""
+    state = run_dir.load_checkpoint()
+    return seed if state is None else seed + RESEED_STRIDE * int(state["epoch"])
+
+
 def load_config(algo, name, overrides):
     try:
         config = configs.load(name or configs.DEFAULT_CONFIGS[algo])
@@ -133,8 +145,12 @@ def train(node, executor):
         run_dir.describe(description)
     except RunDirError as error:
         raise JobError(str(error)) from None
-    env = make_task_env(params["task"], plants, params["transport"], params["seed"], node,
-                        executor, params["model"], params["timeout"])
+    try:
+        seed = plant_seed(params["seed"], run_dir)
+    except RunDirError as error:
+        raise JobError(f"{error}; delete it to start over") from None
+    env = make_task_env(params["task"], plants, params["transport"], seed, node, executor,
+                        params["model"], params["timeout"])
     intrinsic = make_intrinsic(params, env.spec.observation_size, node, executor)
     options = {"intrinsic": intrinsic}
     if params["intrinsic_value"] == "separate":
