@@ -29,6 +29,9 @@ EXECUTABLES = {
         "system": "rl_agent.system:main",
         "report": "rl_agent.report:main",
         "experiment": "rl_agent.experiment:main",
+        "record": "rl_agent.record_node:main",
+        "replay": "rl_agent.replay_node:main",
+        "recover": "rl_agent.recover:main",
     },
 }
 
@@ -93,7 +96,7 @@ setup(
     packages=find_packages(include=[f"{p}*" for p in ROS_PACKAGES]),
     python_requires=">=3.10",
     install_requires=PINNED_REQUIREMENTS,
-    extras_require={"test": ["pytest==9.2.0"]},
+    extras_require={"test": ["pytest==9.2.0", "rosbags==0.11.9"]},
     data_files=_data_files(),
     entry_points={"console_scripts": ["ros2=cartpole_sim.ros2_shim:main"]},
     zip_safe=False,

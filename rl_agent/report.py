@@ -66,8 +66,11 @@ def load_run(path):
     """A run from a run directory (run.json + metrics.jsonl) or a bag written by the
     recorder (its epoch-metrics topic and run metadata)."""
     if path.endswith(".mcap"):
-        from rl_agent.bag import read_run_metrics
-        description, rows = read_run_metrics(path)
+        from rl_agent.bag import BagError, read_run_metrics
+        try:
+            description, rows = read_run_metrics(path)
+        except BagError as error:
+            raise ReportError(str(error)) from None
     else:
         run_dir = RunDir(path)
         try:

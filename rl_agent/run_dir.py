@@ -14,22 +14,7 @@ import os
 
 import torch
 
-# Per-epoch figures, in this order in metrics.jsonl and on the <agent>/metrics/epoch topic.
-EPOCH_FIELDS = (
-    "epoch",                 # 1-based training iteration
-    "episodes",              # episodes finished this epoch
-    "return_mean",           # mean raw return (what the agent perceived, extrinsic)
-    "return_min", "return_max",
-    "return_fraction",       # return_mean as a fraction of the task's maximum
-    "shadow_return_mean",    # dense 1 − cos θ return over the same ticks (sparse tasks)
-    "episode_length_mean",   # agent steps
-    "samples",               # agent steps this epoch
-    "total_samples",
-    "sample_time",           # s spent collecting
-    "update_time",           # s spent in the algorithm update
-    "intrinsic_time",        # s spent computing intrinsic rewards
-    "wall_time",             # s since the run started (summed over resumed sessions)
-)
+from rl_agent.metrics import EPOCH_FIELDS  # noqa: F401  (re-exported)
 
 
 class RunDirError(RuntimeError):

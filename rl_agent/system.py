@@ -6,17 +6,22 @@ Starts ``num_plants`` simulator processes (namespaces ``/cartpole_0 … /cartpol
 the intrinsic-reward node when ``intrinsic`` asks for one (over ROS), and the train node
 on them, supervises all of them, and stops all of them cleanly on
 Ctrl-C or when any one fails. Its own parameters: ``num_plants`` (2), ``sim_model``
-(``quanser_v19``). Every other ``-p name:=value`` goes to the train node (``algo``,
+(``quanser_v19``), ``record`` (``true``: every topic is recorded into
+``<out>/bags/session-<n>.mcap``). Every other ``-p name:=value`` goes to the train node (``algo``,
 ``task``, ``epochs``, ``seed``, ``out``, config keys …); ``plants`` is set here.
 """
+import os
 import sys
 
 from cartpole_sim import physics
 from cartpole_sim.launch import ProcessGroup, ros2_command
+from rl_agent.metrics import default_run_dir
+from rl_agent.record_node import recorder_command
 
-OWN_PARAMETERS = {"num_plants": "2", "sim_model": "quanser_v19"}
+OWN_PARAMETERS = {"num_plants": "2", "sim_model": "quanser_v19", "record": "true"}
 DEFAULT_TRAIN = {"algo": "trpo", "task": "CartpoleStabShort-v0", "epochs": "20"}
 USAGE = ("usage: ros2 run rl_agent system [--ros-args -p num_plants:=N -p sim_model:=M "
+         "-p record:=true|false "
          "-p <train parameter>:=value ...]")
 
 
@@ -41,9 +46,20 @@ def parse_parameters(argv):
     return values
 
 
+def next_bag_path(out):
+    """``<out>/bags/session-<n>.mcap`` with the first n not taken (a resumed run records
+    its new session into a new bag; bags are never overwritten)."""
+    n = 1
+    while os.path.exists(os.path.join(out, "bags", f"session-{n}.mcap")):
+        n += 1
+    os.makedirs(os.path.join(out, "bags"), exist_ok=True)
+    return os.path.join(out, "bags", f"session-{n}.mcap")
+
+
 def commands(parameters):
     """{name: argv} of every process: the sims, the IM node when the training asks for
-    intrinsic rewards over ROS, and the train node (last)."""
+    intrinsic rewards over ROS, the recorder (every topic into the run's ``bags/``), and
+    the train node (last)."""
     own = {k: parameters.pop(k, default) for k, default in OWN_PARAMETERS.items()}
     try:
         num_plants = int(own["num_plants"])
@@ -61,11 +77,20 @@ def commands(parameters):
     sims = [ros2_command("cartpole_sim", "sim", "--ros-args", "-r", f"__ns:={ns}",
                          "-p", f"model:={own['sim_model']}") for ns in namespaces]
     processes = {f"sim_{i}": argv for i, argv in enumerate(sims)}
+    train_parameters = {**DEFAULT_TRAIN, **parameters, "plants": f"[{', '.join(namespaces)}]"}
+    train_parameters.setdefault("out", default_run_dir(
+        train_parameters["algo"], train_parameters["task"], train_parameters.get("seed", 0)))
+    if own["record"] not in ("true", "false"):
+        raise UsageError(f"invalid value {own['record']!r} for parameter 'record'; "
+                         "valid values: true, false")
+    if own["record"] == "true":
+        processes["record"] = recorder_command(
+            next_bag_path(train_parameters["out"]),
+            metadata=os.path.join(train_parameters["out"], "run.json"))
     method = parameters.get("intrinsic", "none")
     if method != "none" and parameters.get("intrinsic_transport", "ros") == "ros":
         processes["intrinsic_reward"] = ros2_command("intrinsic_reward", "node", "--ros-args",
                                                      "-p", f"method:={method}")
-    train_parameters = {**DEFAULT_TRAIN, **parameters, "plants": f"[{', '.join(namespaces)}]"}
     processes["train"] = ros2_command(
         "rl_agent", "train", "--ros-args",
         *[arg for k, v in train_parameters.items() for arg in ("-p", f"{k}:={v}")])

@@ -16,8 +16,6 @@ results for the same seed), ``out`` (run directory; an existing one is resumed),
 file. Progress is printed per epoch and published on ``~/metrics/epoch``
 (Float64MultiArray, fields ``rl_agent.run_dir.EPOCH_FIELDS``).
 """
-import os
-
 import torch
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
@@ -28,6 +26,7 @@ from cartpole_sim.plant_client import make_task_env, parse_plants
 from rl_agent import config as configs
 from rl_agent.algorithms import ALGORITHM_CLASSES
 from rl_agent.intrinsic import INTRINSIC_CHOICES, LocalIntrinsic
+from rl_agent.metrics import default_run_dir
 from rl_agent.run_dir import EPOCH_FIELDS, RunDir, RunDirError
 from rl_agent.trainer import Trainer
 
@@ -133,8 +132,7 @@ def train(node, executor):
     known = {spec.name for spec in PARAMETERS} | {"plants"}
     config = load_config(params["algo"], params["config"], config_overrides(node, known))
     torch.set_num_threads(params["threads"])
-    out = params["out"] or os.path.join(
-        "runs", f"{params['algo']}-{params['task']}-seed{params['seed']}")
+    out = params["out"] or default_run_dir(params["algo"], params["task"], params["seed"])
     epochs = params["epochs"] or config["max_episodes"]
     run_dir = RunDir(out)
     description = {"algo": params["algo"], "task": params["task"], "config": config,

@@ -1,0 +1,354 @@
+"""``ros2 run rl_agent record``: record a run's topics into a rosbag2-compatible MCAP bag.
+
+    ros2 run rl_agent record --ros-args -p out:=run.mcap [-p topics:="[/a, /b]"]
+        [-p regex:='/cartpole_[0-9]+/.*'] [-p compression:=zstd] [-p metadata:=runs/x/run.json]
+
+Parameters (all read-only): ``out`` the bag file (must not exist; parent folders are
+made; default ``record_<date>-<time>.mcap``), ``topics`` (a string array or a
+comma-separated string of topic names) and ``regex`` (topics it fully matches): with
+neither, every topic that is not hidden; ``compression`` (``none`` | ``zstd``, per
+chunk); ``metadata`` (a JSON/YAML file, e.g. a run's ``run.json``, whose content goes
+into the bag's ``quanser_im.run`` metadata record: read at start, or as soon as it
+appears, since a train node writes it after it started).
+
+Behaviour (the bag format is :mod:`rl_agent.bag`'s):
+
+- The ROS graph is looked at every 0.1 s: a new topic the selection takes is subscribed
+  at once (new ones keep being picked up), raw, so the CDR bytes are stored as
+  published. Its channel is written with its first message, with the QoS its
+  publishers offer then and their type hash.
+- Subscription QoS as rosbag2 adapts it to the publishers: reliable unless one of them is
+  best effort, transient-local when all are (a late recorder then still gets their
+  history), keep-last :data:`RECORD_QOS_DEPTH` deep (with a Fast DDS reader profile that
+  lets the queue be that deep, :data:`READER_PROFILE`): a recorder short of CPU builds a
+  backlog there (it catches up when the traffic pauses, e.g. during policy updates)
+  instead of slowing the publishers down or losing messages.
+- Log time = the time the message reached the recorder (system clock); publish time =
+  ``header.stamp`` for types that start with a Header (plant time for joint_states),
+  else the log time (the executor used here hands over no source timestamp).
+- A chunk is on disk (fsynced) at most :data:`rl_agent.bag.FLUSH_PERIOD_SEC` after its
+  first message: a SIGKILL loses at most that much, and ``ros2 run rl_agent recover``
+  completes the cut-off file. SIGINT/SIGTERM first write the backlog of messages DDS
+  already delivered (until none came for 0.2 s; a second SIGINT/SIGTERM, as a
+  supervisor's escalation sends, stops that at once), then close the bag with its
+  summary.
+- The metric field names of ``<agent>/metrics/epoch`` (``rl_agent.metrics.EPOCH_FIELDS``)
+  are written into the ``quanser_im`` metadata record.
+"""
+import datetime
+import importlib
+import importlib.util
+import os
+import signal
+import sys
+import tempfile
+import threading
+import time
+
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from cartpole_sim import node_tools
+from cartpole_sim.launch import ros2_command
+from cartpole_sim.node_tools import ParameterError, ParamSpec, StartupError
+from rl_agent import bag
+from rl_agent.metrics import EPOCH_FIELDS
+
+DISCOVERY_PERIOD_SEC = 0.1        # how often the graph is looked at for new topics
+FLUSH_CHECK_PERIOD_SEC = 0.1      # how often the open chunk's age is checked
+METADATA_POLL_PERIOD_SEC = 1.0    # how often a metadata file that is not there yet is looked for
+RECORD_QOS_DEPTH = 100_000        # subscription depth: a backlog of ~15 s of lockstep traffic
+DRAIN_IDLE_SEC = 0.2              # on stop: nothing new for this long = the backlog is written
+DRAIN_TIMEOUT_SEC = 60.0          # on stop: at most this long (a second signal ends it sooner)
+
+PARAMETERS = (
+    ParamSpec("out", "", str, read_only=True,
+              description="the bag file to write (must not exist); "
+                          "default record_<date>-<time>.mcap"),
+    ParamSpec("regex", "", str, read_only=True,
+              description="also record the topics this regular expression fully matches"),
+    ParamSpec("compression", "none", str, choices=tuple(bag.COMPRESSIONS), read_only=True,
+              description="chunk compression"),
+    ParamSpec("metadata", "", str, read_only=True,
+              description="JSON/YAML file whose content goes into the bag's metadata "
+                          "(e.g. runs/x/run.json; read when it appears)"),
+)
+TOPICS_HELP = ("  topics         topic names, a string array or comma-separated (default: all)\n"
+               "  {:14} with regex empty too: every topic that is not hidden".format(""))
+
+
+def message_class(type_name):
+    """The Python class of a message type ``pkg/msg/Type``; ImportError if not installed."""
+    package, _, name = type_name.rpartition("/")
+    try:
+        return getattr(importlib.import_module(package.replace("/", ".")), name)
+    except (ImportError, AttributeError, ValueError):
+        raise ImportError(f"message type {type_name} is not installed") from None
+
+
+def offered_qos(profile):
+    """rosbag2's dict of an rclpy QoSProfile (a publisher's offer)."""
+    return bag.qos_profile(
+        profile.history.name.lower(), profile.depth, profile.reliability.name.lower(),
+        profile.durability.name.lower(), profile.deadline.nanoseconds,
+        profile.lifespan.nanoseconds, profile.liveliness.name.lower(),
+        profile.liveliness_lease_duration.nanoseconds,
+        profile.avoid_ros_namespace_conventions)
+
+
+def subscription_qos(offers):
+    """Reliable unless a publisher is best effort, transient-local when all publishers
+    are (rosbag2's adaptation), keep-last :data:`RECORD_QOS_DEPTH`."""
+    best_effort = any(o.reliability == ReliabilityPolicy.BEST_EFFORT for o in offers)
+    transient = bool(offers) and all(o.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                                     for o in offers)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=RECORD_QOS_DEPTH,
+        reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE)
+
+
+def declare_topics(node):
+    """The ``topics`` parameter (a string array or a comma-separated string) as names."""
+    value = node.declare_parameter("topics", "", ParameterDescriptor(
+        dynamic_typing=True, read_only=True, description="topic names")).value
+    if not isinstance(value, (str, list)) or not all(isinstance(v, str) for v in value):
+        raise ParameterError(f"invalid value {value!r} for parameter 'topics'; valid values: "
+                             "topic names, a string array or comma-separated")
+    return bag.parse_topic_list(value)
+
+
+class RecordedTopic:
+    """A subscribed topic; ``channel`` is its bag channel id once its first message came."""
+
+    def __init__(self, name, type_name):
+        self.name, self.type = name, type_name
+        self.channel = 0
+        self.subscription = None
+
+
+class RecordNode(Node):
+    """The ROS adapter that feeds subscribed topics into a :class:`rl_agent.bag.BagWriter`."""
+
+    def __init__(self, **node_kwargs):
+        super().__init__("recorder", **node_kwargs)
+        self.writer = None
+        try:
+            self._setup()
+        except BaseException:
+            self.destroy_node()
+            raise
+
+    def _setup(self):
+        values = node_tools.declare_parameters(self, PARAMETERS)
+        names = declare_topics(self)
+        for name in node_tools.unknown_parameter_overrides(
+                self, PARAMETERS + (ParamSpec("topics", "", str),)):
+            self.get_logger().warning(f"unknown parameter '{name}' ignored")
+        try:
+            self.selection = bag.TopicFilter(names, values["regex"])
+        except ValueError as error:
+            raise ParameterError(f"invalid value for parameter 'regex': {error}") from None
+        out = values["out"] or datetime.datetime.now().strftime(
+            "record_%Y_%m_%d-%H_%M_%S.mcap")
+        self.metadata_path = values["metadata"] and os.path.abspath(values["metadata"])
+        run_description = self._read_metadata_file() if self.metadata_path else None
+        if os.path.dirname(out):
+            os.makedirs(os.path.dirname(out), exist_ok=True)
+        try:
+            self.writer = bag.BagWriter(out, compression=values["compression"])
+        except bag.BagError as error:
+            raise StartupError(f"parameter 'out': {error}") from None
+        bag.write_epoch_fields(self.writer, EPOCH_FIELDS)
+        if run_description is not None:
+            bag.write_run_metadata(self.writer, self.metadata_path, run_description)
+        elif self.metadata_path:
+            self._metadata_timer = self.create_timer(METADATA_POLL_PERIOD_SEC,
+                                                     self._poll_metadata_file)
+        self._topics = {}             # name -> RecordedTopic, or None for a topic skipped
+        self.get_logger().info(f"recording {self.selection} into {out} "
+                               f"(compression {values['compression']})")
+        self.create_timer(DISCOVERY_PERIOD_SEC, self._discover)
+        self.create_timer(FLUSH_CHECK_PERIOD_SEC, self.writer.flush_if_due)
+        self._discover()
+
+    # -- metadata file ------------------------------------------------------------------------
+    def _read_metadata_file(self):
+        """The metadata file's content, or None while it does not exist (StartupError if
+        it exists but cannot be read)."""
+        if not os.path.exists(self.metadata_path):
+            return None
+        try:
+            return bag.load_metadata_file(self.metadata_path)
+        except bag.BagError as error:
+            raise StartupError(f"parameter 'metadata': {error}") from None
+
+    def _poll_metadata_file(self):
+        try:
+            content = self._read_metadata_file()
+        except StartupError as error:
+            self.get_logger().warning(f"{error}; trying again", throttle_duration_sec=10.0)
+            return
+        if content is not None:
+            bag.write_run_metadata(self.writer, self.metadata_path, content)
+            self.destroy_timer(self._metadata_timer)
+            self._metadata_timer = None
+            self.get_logger().info(f"metadata from {self.metadata_path} written")
+
+    # -- topics ---------------------------------------------------------------------------------
+    def _discover(self):
+        for name, types in self.get_topic_names_and_types():
+            if name in self._topics or not self.selection(name):
+                continue
+            if len(types) != 1:
+                self.get_logger().warning(f"not recording {name}: it has several types "
+                                          f"({', '.join(types)})")
+                self._topics[name] = None
+                continue
+            self._subscribe(name, types[0])
+
+    def _subscribe(self, name, type_name):
+        try:
+            msg_type = message_class(type_name)
+        except ImportError as error:
+            self.get_logger().warning(f"not recording {name}: {error}")
+            self._topics[name] = None
+            return
+        topic = self._topics[name] = RecordedTopic(name, type_name)
+        write, now, register = self.writer.write, time.time_ns, self._register
+        stamp = bag.header_stamp_ns if bag.starts_with_header(type_name) else None
+
+        def on_message(data):
+            channel = topic.channel or register(topic)
+            log_time = now()
+            write(channel, data, log_time, stamp(data, log_time) if stamp else log_time)
+
+        offers = [info.qos_profile for info in self.get_publishers_info_by_topic(name)]
+        topic.subscription = self.create_subscription(
+            msg_type, name, on_message, subscription_qos(offers), raw=True)
+        self.get_logger().info(f"recording {name} ({type_name})")
+
+    def _register(self, topic):
+        """The topic's channel, written with the QoS and type hash of its publishers now."""
+        publishers = self.get_publishers_info_by_topic(topic.name)
+        type_hashes = [str(p.topic_type_hash) for p in publishers]
+        topic.channel = self.writer.add_topic(
+            topic.name, topic.type, [offered_qos(p.qos_profile) for p in publishers],
+            next((h for h in type_hashes if h.startswith("RIHS01_")), None))
+        return topic.channel
+
+    def drain(self):
+        """Write what DDS already delivered but the callbacks have not taken yet (the
+        backlog of a recorder that fell behind): spin until nothing new came for
+        :data:`DRAIN_IDLE_SEC`, a second SIGINT/SIGTERM, or :data:`DRAIN_TIMEOUT_SEC`."""
+        again = threading.Event()
+        previous = {s: signal.signal(s, lambda *_: again.set())
+                    for s in (signal.SIGINT, signal.SIGTERM)}
+        # A wait-set executor: it sees messages that arrived before it was made (the
+        # events executor only hears of new ones).
+        executor = node_tools.make_executor(context=self.context, kind="single")
+        executor.add_node(self)
+        try:
+            start = last_change = time.monotonic()
+            count, told = self.writer.message_count, False
+            while not again.is_set() and self.context.ok() \
+                    and time.monotonic() - start < DRAIN_TIMEOUT_SEC:
+                executor.spin_once(timeout_sec=DRAIN_IDLE_SEC / 4)
+                now = time.monotonic()
+                if self.writer.message_count != count:
+                    count, last_change = self.writer.message_count, now
+                elif now - last_change >= DRAIN_IDLE_SEC:
+                    break
+                if not told and now - start > 1.0:
+                    told = True
+                    self.get_logger().info("writing the messages received before the stop "
+                                           "(Ctrl-C again to close the bag now)")
+            if again.is_set():
+                self.get_logger().warning("stopped before all received messages were written")
+        finally:
+            executor.shutdown(timeout_sec=1.0)
+            for signum, handler in previous.items():
+                signal.signal(signum, handler)
+
+    def destroy_node(self):
+        """Drain the subscriptions, close the bag (summary, ``rosbag2`` record), then
+        destroy the node."""
+        if self.writer is not None and not self.writer.closed:
+            self.drain()
+        writer, self.writer = self.writer, None
+        if writer is not None and not writer.closed:
+            if getattr(self, "_metadata_timer", None) is not None:
+                self.get_logger().warning(f"{self.metadata_path} never appeared: the bag has "
+                                          "no run metadata")
+            writer.close()
+            print(f"record: {writer.message_count} messages on {len(writer.topics)} topics "
+                  f"written to {writer.path}", flush=True)
+        return super().destroy_node()
+
+
+def recorder_command(out, topics=None, regex=None, metadata=None, compression="none"):
+    """argv of ``ros2 run rl_agent record`` writing ``out``: ``topics`` (names; None for
+    all), ``regex``, ``metadata`` (a JSON/YAML file, e.g. the run's run.json), compression."""
+    parameters = {"out": out, "compression": compression}
+    if topics:
+        parameters["topics"] = ",".join(topics)
+    if regex:
+        parameters["regex"] = regex
+    if metadata:
+        parameters["metadata"] = metadata
+    return ros2_command("rl_agent", "record", "--ros-args",
+                        *[arg for k, v in parameters.items() for arg in ("-p", f"{k}:={v}")])
+
+
+USAGE = f"""usage: ros2 run rl_agent record [--ros-args -p out:=run.mcap [-p NAME:=VALUE]...]
+
+Records topics into a rosbag2-compatible MCAP bag; Ctrl-C closes it.
+parameters:
+{node_tools.parameter_help(PARAMETERS)}
+{TOPICS_HELP}"""
+
+
+# Fast DDS caps a reader's queue at 5000 samples whatever its depth (the default
+# resource limits), and a reliable writer facing a full reader blocks its publish calls
+# (up to 100 ms each): a recorder short of CPU would slow the sim down, then lose
+# messages. This default reader profile of the recorder's process lifts the cap.
+READER_PROFILE = f"""<?xml version="1.0" encoding="UTF-8"?>
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <data_reader profile_name="quanser_im_recorder" is_default_profile="true">
+      <topic>
+        <resourceLimitsQos>
+          <max_samples>{2 * RECORD_QOS_DEPTH}</max_samples>
+          <max_instances>1</max_instances>
+          <max_samples_per_instance>{2 * RECORD_QOS_DEPTH}</max_samples_per_instance>
+          <allocated_samples>100</allocated_samples>
+        </resourceLimitsQos>
+      </topic>
+      <historyMemoryPolicy>DYNAMIC_REUSABLE</historyMemoryPolicy>
+    </data_reader>
+  </profiles>
+</dds>
+"""
+
+
+def use_deep_reader_profile():
+    """Point Fast DDS at :data:`READER_PROFILE` (before rclpy starts), unless the user
+    set ``FASTRTPS_DEFAULT_PROFILES_FILE`` already."""
+    if os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE"):
+        return
+    path = os.path.join(tempfile.gettempdir(), "quanser_im_recorder_fastdds.xml")
+    partial = f"{path}.{os.getpid()}"
+    with open(partial, "w", encoding="utf-8") as handle:
+        handle.write(READER_PROFILE)
+    os.replace(partial, path)
+    os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = path
+
+
+def main(args=None):
+    use_deep_reader_profile()
+    return node_tools.run_node(RecordNode, program="record", args=args, usage=USAGE)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
