@@ -9,8 +9,8 @@ import time
 from collections import deque
 
 import numpy as np
+from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
-from rclpy.parameter_client import AsyncParameterClient
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
@@ -72,51 +72,57 @@ class RemotePlants:
         return f"plant{'s' if len(names) > 1 else ''} {', '.join(names)}"
 
     def connect(self):
-        """Wait until every plant's topics and reset service are matched."""
+        """Wait until every plant's topics, reset and parameter services are matched."""
         for ns, client, publisher, subscription in zip(
                 self.namespaces, self._reset_clients, self._publishers, self._subscriptions):
             self._spin_until(lambda: client.service_is_ready()
                              and publisher.get_subscription_count() > 0
                              and subscription.get_publisher_count() > 0,
                              f"plant {ns}")
-        self._parameter_clients = [AsyncParameterClient(self.node, self._plant_node(ns))
-                                   for ns in self.namespaces]
+        self._parameter_clients = [
+            self.node.create_client(SetParameters, self._parameter_service(ns))
+            for ns in self.namespaces]
+        for ns, client in zip(self.namespaces, self._parameter_clients):
+            self._spin_until(client.service_is_ready, f"plant {ns}: its parameter service")
         return self
 
-    def _plant_node(self, namespace):
-        """Full name of the node in ``namespace`` that serves ``reset`` (sim or bridge),
-        once the ROS graph shows it."""
+    def _parameter_service(self, namespace):
+        """``<namespace>/<node>/set_parameters`` of the plant node (sim or bridge) living
+        in ``namespace``, once the ROS graph lists it."""
         found = []
 
         def lookup():
-            for name, ns in self.node.get_node_names_and_namespaces():
-                if ns == namespace and any(
-                        service == f"{namespace}/reset" for service, _ in
-                        self.node.get_service_names_and_types_by_node(name, ns)):
-                    found.append(f"{namespace}/{name}")
+            for service, _ in self.node.get_service_names_and_types():
+                head, _, tail = service.rpartition("/")
+                if tail == "set_parameters" and head.rpartition("/")[0] == namespace:
+                    found.append(service)
                     return True
             return False
 
-        self._spin_until(lookup, f"plant {namespace}: the node serving {namespace}/reset")
+        self._spin_until(lookup, f"plant {namespace}: a node with parameters in {namespace}")
         return found[0]
 
     def configure(self, initial_state, hold_steps, seed=None):
         """Set every plant's ``initial_state`` (the task's start) and ``hold_steps`` (the
         action repeat), so one command returns one action's ticks; with ``seed``, plant i
         is reseeded ``seed + i``: the episodes of in-process env i of the same seed."""
-        futures = []
-        for i, (ns, client) in enumerate(zip(self.namespaces, self._parameter_clients)):
+        futures = {}
+        for i, client in enumerate(self._parameter_clients):
             parameters = [Parameter("initial_state", value=initial_state),
                           Parameter("hold_steps", value=int(hold_steps))]
             if seed is not None:
                 parameters.append(Parameter("seed", value=int(seed) + i))
-            self._spin_until(lambda c=client: c.services_are_ready(), f"parameters of {ns}")
-            futures.append(client.set_parameters(parameters))
-        self._spin_until(lambda: all(f.done() for f in futures), "setting plant parameters")
-        for ns, future in zip(self.namespaces, futures):
+            request = SetParameters.Request(parameters=[p.to_parameter_msg() for p in parameters])
+            futures[i] = client.call_async(request)
+        self._spin_until(lambda: all(f.done() for f in futures.values()),
+                         lambda: "plants " + ", ".join(self.namespaces[i] for i, f in
+                                                       futures.items() if not f.done())
+                         + " (setting parameters)")
+        for i, future in futures.items():
             for result in future.result().results:
                 if not result.successful:
-                    raise JobError(f"plant {ns} refused its parameters: {result.reason}")
+                    raise JobError(f"plant {self.namespaces[i]} refused its parameters: "
+                                   f"{result.reason}")
         self.hold_steps = int(hold_steps)
 
     # -- the plant interface of tasks.VecTaskEnv ------------------------------------------
@@ -175,7 +181,7 @@ class RemotePlants:
             self.node.destroy_publisher(entity)
         for entity in self._subscriptions:
             self.node.destroy_subscription(entity)
-        for entity in self._reset_clients:
+        for entity in self._reset_clients + list(self._parameter_clients or []):
             self.node.destroy_client(entity)
 
 
