@@ -21,9 +21,14 @@ run: $(STAMP)
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q test
 
+# Each script prints its figures and writes benchmarks/results/<name>.json (docs/benchmarks.md).
+# SB3 comparisons need `$(VENV)/bin/pip install stable-baselines3` first (benchmark-only).
+BENCHMARKS := physics_speed sim_node_latency sim_vs_real controller_returns train_speed \
+	stab_reproduction off_policy_speed intrinsic_overhead recorder_throughput \
+	sb3_comparison sb3_off_policy dqn_swingup
+
 bench: $(STAMP)
-	$(VENV)/bin/python benchmarks/physics_speed.py
-	$(VENV)/bin/python benchmarks/sim_node_latency.py
+	@for b in $(BENCHMARKS); do echo "== $$b"; $(VENV)/bin/python benchmarks/$$b.py || exit 1; done
 
 clean:
 	rm -rf $(VENV) build *.egg-info
