@@ -13,7 +13,6 @@ import contextlib  # noqa: E402
 import fcntl  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
-import signal  # noqa: E402
 import statistics  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
@@ -158,18 +157,18 @@ class SimProcesses:
     clean`` if one had to be killed)."""
 
     def __init__(self, count, domain, log_dir):
-        from cartpole_sim.launch import ros2_command
-        self.env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
-                        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1",
-                        RCUTILS_COLORIZED_OUTPUT="0")
+        from cartpole_sim.launch import ProcessGroup, ros2_command
+        self.group = ProcessGroup(dict(os.environ, ROS_DOMAIN_ID=str(domain),
+                                       ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                                       PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0"))
         self.logs = [Path(log_dir) / f"sim_{i}.log" for i in range(count)]
         self.processes = []
         for namespace, log in zip(plant_names(count), self.logs):
             with open(log, "wb") as out:
-                self.processes.append(subprocess.Popen(
-                    ros2_command("cartpole_sim", "sim", "--ros-args", "-r", f"__ns:={namespace}"),
-                    env=self.env, stdout=out, stderr=subprocess.STDOUT,
-                    stdin=subprocess.DEVNULL, start_new_session=True))
+                self.processes.append(self.group.start(
+                    namespace, ros2_command("cartpole_sim", "sim", "--ros-args", "-r",
+                                            f"__ns:={namespace}"),
+                    stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL))
 
     def wait_ready(self, timeout=SIM_READY_TIMEOUT):
         """Wait until every sim printed its ``ready:`` line; RuntimeError otherwise."""
@@ -189,21 +188,8 @@ class SimProcesses:
         self.stop()
 
     def stop(self):
-        from cartpole_sim.launch import STOP_SIGNALS, clean_shared_memory
-        killed = False
-        for signum, grace in STOP_SIGNALS:
-            running = [p for p in self.processes if p.poll() is None]
-            if not running:
-                break
-            for process in running:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(process.pid, signum)
-            killed = signum == signal.SIGKILL
-            deadline = time.monotonic() + grace
-            while time.monotonic() < deadline and any(p.poll() is None for p in running):
-                time.sleep(0.05)
-        if killed:
-            clean_shared_memory()
+        """SIGINT, then SIGTERM, then SIGKILL (and ``fastdds shm clean`` after a kill)."""
+        self.group.stop()
 
 
 @contextlib.contextmanager

@@ -110,7 +110,7 @@ def lockstep_round(node, executor, domain, folder, compression, transitions):
         sims.wait_ready()
         recorder = None
         if compression != "no_recorder":
-            recorder = Recorder(folder / f"{compression}.mcap", sims.env,
+            recorder = Recorder(folder / f"{compression}.mcap", sims.group.env,
                                 folder / f"record_{compression}.log", compression, topics)
         plants = RemotePlants(node, executor, [NAMESPACE], timeout=30.0).connect()
         plants.configure("hanging", HOLD_STEPS, seed=0)

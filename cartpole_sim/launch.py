@@ -54,8 +54,8 @@ class ProcessGroup:
         self.env = dict(os.environ if env is None else env)
         self.processes = {}
 
-    def start(self, name, argv):
-        self.processes[name] = start_child(argv, env=self.env)
+    def start(self, name, argv, **popen_args):
+        self.processes[name] = start_child(argv, env=self.env, **popen_args)
         return self.processes[name]
 
     def __enter__(self):
