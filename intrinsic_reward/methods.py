@@ -58,7 +58,7 @@ class IntrinsicMethod:
         self.generator = torch.Generator().manual_seed(generator_seed)
         self.model = ForwardModel(obs_size, act_size, opts["hidden"], opts["activation"],
                                   self.learn_std)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=opts["lr"])
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=opts["lr"], fused=True)
 
     @staticmethod
     def tensors(obs, actions, next_obs):
