@@ -1,6 +1,6 @@
 # First reduced-budget reproduction of the thesis's main comparison (issue 6): all four
 # algorithms x {none, prediction error, surprisal} on the stabilisation and the sparse
-# swing-up task, 4 seeds. 10 epochs per run (TRPO/PPO with 4 episodes per epoch) is far
+# swing-up task, 4 seeds. 10 epochs per run (TRPO/PPO with 2 episodes per epoch) is far
 # below the thesis's 1500: it shows the pipeline and the early learning phase only.
 #   ros2 run rl_agent experiment config/grids/thesis_table_small.yaml
 out: ../../docs/results/thesis_table_small
@@ -12,5 +12,5 @@ epochs: 10
 parallel: 2
 plants: 2
 config:
-  trpo: {episodes_per_update: 4}
-  ppo: {episodes_per_update: 4}
+  trpo: {episodes_per_update: 2}
+  ppo: {episodes_per_update: 2}
