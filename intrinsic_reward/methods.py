@@ -72,14 +72,31 @@ class IntrinsicMethod:
             order = torch.randperm(n, generator=self.generator)
             for start in range(0, n, size):
                 index = order[start:start + size]
-                self.optimizer.zero_grad()
-                self.loss(obs[index], actions[index], next_obs[index]).backward()
-                self.optimizer.step()
+                self.step(self.score_and_loss(obs[index], actions[index], next_obs[index])[1])
+
+    def step(self, loss):
+        self.optimizer.zero_grad()
+        loss.backward()
+        self.optimizer.step()
+
+    def scores_then_learn(self, obs, actions, next_obs):
+        """The model's per-transition scores *before* it learns from the batch, then the
+        learning. A batch that is one mini-batch learnt once (an off-policy update's
+        batch) takes one forward pass for both; larger ones are scored, then learnt."""
+        if self.options["model_epochs"] == 1 and len(obs) <= self.options["mini_batch_size"]:
+            scores, loss = self.score_and_loss(obs, actions, next_obs)
+            self.step(loss)
+            return scores
+        with torch.no_grad():
+            scores = self.score_and_loss(obs, actions, next_obs)[0]
+        self.learn(obs, actions, next_obs)
+        return scores
 
     def rewards(self, obs, actions, next_obs):
         raise NotImplementedError
 
-    def loss(self, obs, actions, next_obs):
+    def score_and_loss(self, obs, actions, next_obs):
+        """(per-transition score, detached; the model's training loss) from one forward."""
         raise NotImplementedError
 
     def state_dict(self):
@@ -103,14 +120,13 @@ class PredictionError(IntrinsicMethod):
     large errors still give a gradient."""
 
     def rewards(self, obs, actions, next_obs):
-        obs, actions, next_obs = self.tensors(obs, actions, next_obs)
-        with torch.no_grad():
-            error = clipped_squared_error(self.model(obs, actions), next_obs)
-        self.learn(obs, actions, next_obs)
+        error = self.scores_then_learn(*self.tensors(obs, actions, next_obs))
         return (error - error.min()).double().numpy()
 
-    def loss(self, obs, actions, next_obs):
-        return nn.functional.huber_loss(self.model(obs, actions), next_obs, delta=1.0)
+    def score_and_loss(self, obs, actions, next_obs):
+        prediction = self.model(obs, actions)
+        return (clipped_squared_error(prediction.detach(), next_obs),
+                nn.functional.huber_loss(prediction, next_obs, delta=1.0))
 
 
 class Surprisal(IntrinsicMethod):
@@ -120,16 +136,15 @@ class Surprisal(IntrinsicMethod):
 
     def rewards(self, obs, actions, next_obs):
         obs, actions, next_obs = self.tensors(obs, actions, next_obs)
-        with torch.no_grad():
-            before = self.model.log_prob(obs, actions, next_obs)
-        self.learn(obs, actions, next_obs)
+        before = self.scores_then_learn(obs, actions, next_obs)
         with torch.no_grad():
             after = self.model.log_prob(obs, actions, next_obs)
         return (after - before).double().numpy()
 
-    def loss(self, obs, actions, next_obs):
-        """Negative log-likelihood of N(Φ(s, a), σ_Φ)."""
-        return -self.model.log_prob(obs, actions, next_obs).mean()
+    def score_and_loss(self, obs, actions, next_obs):
+        """log P_Φ(s′|s, a) per transition, and the negative log-likelihood."""
+        log_prob = self.model.log_prob(obs, actions, next_obs)
+        return log_prob.detach(), -log_prob.mean()
 
 
 METHOD_CLASSES = {"prediction_error": PredictionError, "surprisal": Surprisal}
