@@ -51,9 +51,11 @@ _SESSION_START = time.time()
 _PROCESSES = []                   # every RosProcess of the session, for the last cleanup
 
 
-def wait_for(predicate, timeout=DEFAULT_TIMEOUT, interval=0.02, message="condition"):
+def wait_for(predicate, timeout=DEFAULT_TIMEOUT, interval=0.02, message="condition",
+             between=None):
     """Poll ``predicate()`` until it returns a truthy value (returned) or fail after
-    ``timeout`` seconds with ``message``."""
+    ``timeout`` seconds with ``message``; ``between()`` runs between polls (default: sleep
+    ``interval``)."""
     deadline = time.monotonic() + timeout
     while True:
         value = predicate()
@@ -61,7 +63,10 @@ def wait_for(predicate, timeout=DEFAULT_TIMEOUT, interval=0.02, message="conditi
             return value
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout:g} s waiting for {message}")
-        time.sleep(interval)
+        if between is None:
+            time.sleep(interval)
+        else:
+            between()
 
 
 # --- ROS domain -----------------------------------------------------------------------------
@@ -383,14 +388,8 @@ class RosTestNode:
 
     def spin_until(self, predicate, timeout=DEFAULT_TIMEOUT, message="condition"):
         """Spin until ``predicate()`` is truthy (returned), failing after ``timeout``."""
-        deadline = time.monotonic() + timeout
-        while True:
-            value = predicate()
-            if value:
-                return value
-            if time.monotonic() > deadline:
-                raise AssertionError(f"timed out after {timeout:g} s waiting for {message}")
-            self.executor.spin_once(timeout_sec=0.05)
+        return wait_for(predicate, timeout, message=message,
+                        between=lambda: self.executor.spin_once(timeout_sec=0.05))
 
     def spin_for(self, seconds):
         deadline = time.monotonic() + seconds
