@@ -104,6 +104,14 @@ def machine():
             "torch_threads": torch.get_num_threads(), "load_average_1min": load_average()}
 
 
+def speed_ratios(ours, theirs):
+    """Wall time, CPU time and time per sample of our run over the other library's
+    (records with ``seconds``, ``cpu_seconds``, ``samples_per_s``)."""
+    return {"time_ratio": round(ours["seconds"] / theirs["seconds"], 3),
+            "cpu_time_ratio": round(ours["cpu_seconds"] / theirs["cpu_seconds"], 3),
+            "time_per_sample_ratio": round(theirs["samples_per_s"] / ours["samples_per_s"], 3)}
+
+
 def print_table(headers, rows):
     """A plain fixed-width table (values already formatted as strings)."""
     widths = [max(len(str(h)), *(len(str(r[i])) for r in rows)) for i, h in enumerate(headers)]

@@ -161,9 +161,7 @@ def compare_seed(config, seed, args):
               f"({record['samples_per_s']:,.0f}/s), eval return {record['eval_mean']:.0f}",
               flush=True)
     ours, sb3 = row["ours"], row["sb3"]
-    row["time_ratio"] = round(ours["seconds"] / sb3["seconds"], 3)
-    row["cpu_time_ratio"] = round(ours["cpu_seconds"] / sb3["cpu_seconds"], 3)
-    row["time_per_sample_ratio"] = round(sb3["samples_per_s"] / ours["samples_per_s"], 3)
+    row.update(common.speed_ratios(ours, sb3))
     row["return_ratio"] = (round(ours["eval_mean"] / sb3["eval_mean"], 3)
                            if sb3["eval_mean"] > 0 else None)
     return row

@@ -16,7 +16,6 @@ other work on the machine hits both alike. Prints a table and writes benchmarks/
     .venv/bin/python benchmarks/sim_node_latency.py [--rounds 40] [--round-trips 500]
 """
 import argparse
-import fcntl
 import json
 import os
 import platform
@@ -27,6 +26,9 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import common  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results" / "sim_node_latency.json"
@@ -56,21 +58,6 @@ def echo_main():
 
 
 # --- the client ---------------------------------------------------------------------------
-
-def acquire_domain():
-    """A ROS domain in 1..101 no other run holds (the flock scheme of test/conftest.py)."""
-    lock_dir = Path(tempfile.gettempdir()) / "quanser_im_ros_domains"
-    lock_dir.mkdir(exist_ok=True)
-    for i in range(101):
-        domain = 1 + (os.getpid() + i) % 101
-        handle = open(lock_dir / f"{domain}.lock", "w")
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            return domain, handle
-        except OSError:
-            handle.close()
-    raise RuntimeError("no free ROS domain in 1..101")
-
 
 def start(argv, env, log):
     return subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT,
@@ -154,7 +141,7 @@ def summary(target):
 
 
 def client_main(options):
-    domain, domain_lock = acquire_domain()
+    domain, domain_lock = common.acquire_ros_domain()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0")
     os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
