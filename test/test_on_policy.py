@@ -124,24 +124,21 @@ def test_ppo_update_moves_policy_towards_positive_advantages():
     assert gain > 0
 
 
-def test_config_errors_name_file_key_and_choices(tmp_path):
+@pytest.mark.parametrize("body, message", [
+    ("  eps_pp0: 0.2\n", r"bad.yaml:mine: unknown key 'eps_pp0'.*did you mean 'eps_ppo'"),
+    ("  gamma: high\n", "key 'gamma' must be a number"),
+    ("  activation_actor: relu\n", "ReLU, Tanh, Hardtanh"),
+    ("  gamma: 0.9\n  gamma: 0.8\n", "duplicated key 'gamma'"),
+    ("  actor_shape: [64, 6.5]\n", "list of integers"),
+])
+def test_config_file_errors_name_file_key_and_choices(tmp_path, body, message):
     bad = tmp_path / "bad.yaml"
-    bad.write_text("mine:\n  algorithm: ppo\n  eps_pp0: 0.2\n")
-    with pytest.raises(configs.ConfigError, match=r"bad.yaml:mine: unknown key 'eps_pp0'.*"
-                                                  r"did you mean 'eps_ppo'"):
+    bad.write_text("mine:\n  algorithm: ppo\n" + body)
+    with pytest.raises(configs.ConfigError, match=message):
         configs.load(str(bad))
-    bad.write_text("mine:\n  algorithm: ppo\n  gamma: high\n")
-    with pytest.raises(configs.ConfigError, match="key 'gamma' must be a number"):
-        configs.load(str(bad))
-    bad.write_text("mine:\n  algorithm: ppo\n  activation_actor: relu\n")
-    with pytest.raises(configs.ConfigError, match="ReLU, Tanh, Hardtanh"):
-        configs.load(str(bad))
-    bad.write_text("mine:\n  algorithm: ppo\n  gamma: 0.9\n  gamma: 0.8\n")
-    with pytest.raises(configs.ConfigError, match="duplicated key 'gamma'"):
-        configs.load(str(bad))
-    bad.write_text("mine:\n  algorithm: ppo\n  actor_shape: [64, 6.5]\n")
-    with pytest.raises(configs.ConfigError, match="list of integers"):
-        configs.load(str(bad))
+
+
+def test_config_name_and_override_errors():
     with pytest.raises(configs.ConfigError, match="no config named 'ppoNope'.*ppoSwingupNormal3"):
         configs.load("ppoNope")
     with pytest.raises(configs.ConfigError, match="key 'delta' must be a number"):
