@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from intrinsic_reward.nets import mlp
+from intrinsic_reward.nets import gaussian_log_prob, mlp
 
 METHODS = ("prediction_error", "surprisal")
 DEFAULTS = {"hidden": (64, 64), "activation": "ReLU", "lr": 1e-3, "model_epochs": 1,
@@ -39,10 +39,7 @@ class ForwardModel(nn.Module):
 
     def log_prob(self, obs, actions, next_obs):
         """log N(s′; Φ(s, a), σ_Φ²), summed over the state dimensions."""
-        mean = self(obs, actions)
-        var = torch.exp(2.0 * self.log_std)
-        return (-(next_obs - mean) ** 2 / (2.0 * var) - self.log_std
-                - 0.5 * math.log(2.0 * math.pi)).sum(-1)
+        return gaussian_log_prob(next_obs, self(obs, actions), self.log_std)
 
 
 class IntrinsicMethod:
@@ -62,7 +59,9 @@ class IntrinsicMethod:
 
     @staticmethod
     def tensors(obs, actions, next_obs):
-        return tuple(torch.as_tensor(np.asarray(a, dtype=np.float32).reshape(len(a), -1))
+        """(B, width) float32 tensors: arrays are converted, float32 tensors (an in-process
+        agent's replay batch) are used as they are."""
+        return tuple(torch.as_tensor(a, dtype=torch.float32).reshape(len(a), -1)
                      for a in (obs, actions, next_obs))
 
     def learn(self, obs, actions, next_obs):
@@ -137,7 +136,7 @@ class Surprisal(IntrinsicMethod):
     def rewards(self, obs, actions, next_obs):
         obs, actions, next_obs = self.tensors(obs, actions, next_obs)
         before = self.scores_then_learn(obs, actions, next_obs)
-        with torch.no_grad():
+        with torch.inference_mode():
             after = self.model.log_prob(obs, actions, next_obs)
         return (after - before).double().numpy()
 

@@ -1,6 +1,12 @@
 """MLP construction shared by the intrinsic-reward models and, downstream, rl_agent's
-networks (DESIGN §1: cartpole_sim ← intrinsic_reward ← rl_agent, so it lives here)."""
+networks (DESIGN §1: cartpole_sim ← intrinsic_reward ← rl_agent, so it lives here), and
+the diagonal-Gaussian log-density both sides use."""
+import math
+
+import torch
 from torch import nn
+
+HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
 ACTIVATIONS = {"ReLU": nn.ReLU, "Tanh": nn.Tanh, "Hardtanh": nn.Hardtanh,
                "LeakyReLU": nn.LeakyReLU, "ELU": nn.ELU, "Sigmoid": nn.Sigmoid}
@@ -16,3 +22,11 @@ def mlp(sizes, activation, output_activation=None):
     if output_activation is not None:
         layers.append(ACTIVATIONS[output_activation]())
     return nn.Sequential(*layers)
+
+
+def gaussian_log_prob(x, mean, log_std):
+    """log N(x; μ, diag σ²) summed over the last dimension, as −½ Σ z² − Σ log σ − (d/2) log 2π
+    with z = (x − μ)/σ: the fewest tensor operations, since it runs on every model and
+    policy update."""
+    z = (x - mean) * torch.exp(-log_std)
+    return -0.5 * (z * z).sum(-1) - log_std.sum(-1) - z.shape[-1] * HALF_LOG_2PI

@@ -6,10 +6,12 @@ Subscribes ``<agent>/transitions`` and answers every batch on ``<agent>/rewards`
 ``[r_ex, r_im, r_aug]`` per row and the same batch id (layout: intrinsic_reward.protocol).
 Parameters: ``method`` (``prediction_error`` | ``surprisal``), ``scale`` (C of eq. 4.1
 for batches whose header leaves it to the node, i.e. sends a negative scale; the agents
-send their own, decayed C), ``agent`` (the agent's namespace, default ``/train``). A
+send their own, decayed C), ``agent`` (the agent's namespace, default ``/train``), ``threads`` (torch threads, default 1: more
+only spin against the agent on a small machine). A
 malformed batch (wrong width, NaN, another method than this node's) is answered with an
 error the agent reports, and logged; the node keeps running.
 """
+import torch
 from std_msgs.msg import Float64MultiArray
 
 from cartpole_sim import node_tools
@@ -22,6 +24,7 @@ PARAMETERS = (
     ParamSpec("method", "prediction_error", str, choices=METHODS, read_only=True),
     ParamSpec("scale", 1.0, float, minimum=0.0, description="C of eq. 4.1 (see module doc)"),
     ParamSpec("agent", "/train", str, read_only=True, description="the agent's namespace"),
+    ParamSpec("threads", 1, int, minimum=1, read_only=True, description="torch threads"),
 )
 QUEUE_DEPTH = 100
 
@@ -30,6 +33,7 @@ class IntrinsicRewardNode(Node):
     def __init__(self):
         super().__init__("intrinsic_reward")
         self.params = declare_parameters(self, PARAMETERS)
+        torch.set_num_threads(self.params["threads"])
         try:
             agent = node_tools.normalise_namespace(self.params["agent"])
         except ValueError as error:

@@ -2,7 +2,7 @@
 import torch
 from torch import nn
 
-from intrinsic_reward.nets import ACTIVATIONS, mlp  # noqa: F401  (re-exported)
+from intrinsic_reward.nets import ACTIVATIONS, gaussian_log_prob, mlp  # noqa: F401  (re-exported)
 
 
 class GaussianPolicy(nn.Module):
@@ -21,15 +21,6 @@ class GaussianPolicy(nn.Module):
     def log_prob(self, obs, actions):
         mean, log_std = self(obs)
         return gaussian_log_prob(actions, mean, log_std)
-
-
-HALF_LOG_2PI = 0.5 * torch.log(torch.tensor(2.0 * torch.pi))   # built once, not per call
-
-
-def gaussian_log_prob(actions, mean, log_std):
-    """log N(a; μ, σ²) summed over action dimensions."""
-    var = torch.exp(2.0 * log_std)
-    return (-((actions - mean) ** 2) / (2.0 * var) - log_std - HALF_LOG_2PI).sum(-1)
 
 
 def gaussian_kl(mean_old, log_std_old, mean_new, log_std_new):

@@ -93,8 +93,7 @@ class OffPolicyAgent:
         if self.intrinsic is None:
             return batch.rewards
         r_im, r_aug, scale = self.intrinsic.augment(
-            batch.obs.double().numpy(), self.applied_actions(batch.actions),
-            batch.next_obs.double().numpy(), batch.rewards.double().numpy())
+            batch.obs, self.applied_actions(batch.actions), batch.next_obs, batch.rewards)
         self._intrinsic_figures.append((float(np.mean(r_im)), float(scale)))
         return torch.as_tensor(r_aug, dtype=torch.float32)
 
