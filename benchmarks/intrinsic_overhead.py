@@ -7,7 +7,7 @@ The thesis measured ×2 (Surprisal) and ×7 (Prediction Error) for DQN/DDPG; goa
 ``ratio`` compares two runs (on a shared machine, noisy); ``direct`` is the same run's
 total time over its time without the intrinsic part, 1 / (1 − intrinsic share).
 
-    python benchmarks/intrinsic_overhead.py [--epochs-on 2] [--epochs-off 2] [--no-ros]
+    python benchmarks/intrinsic_overhead.py [--epochs-on 2] [--epochs-off 10] [--no-ros]
 """
 import argparse
 import contextlib
@@ -106,7 +106,7 @@ def measure(algos, epochs_on, epochs_off, with_ros):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--epochs-on", type=int, default=2, help="epochs for TRPO/PPO")
-    parser.add_argument("--epochs-off", type=int, default=2, help="epochs for DQN/DDPG")
+    parser.add_argument("--epochs-off", type=int, default=10, help="epochs for DQN/DDPG")
     parser.add_argument("--algos", nargs="+", default=list(ALGORITHM_CLASSES))
     parser.add_argument("--no-ros", action="store_true", help="skip the IM-node transport")
     args = parser.parse_args()

@@ -18,16 +18,17 @@ import numpy as np
 import torch
 from torch import nn
 
-from intrinsic_reward.nets import gaussian_log_prob, mlp
+from intrinsic_reward.nets import FusedAdam, gaussian_log_prob, mlp
 
 METHODS = ("prediction_error", "surprisal")
-DEFAULTS = {"hidden": (64, 64), "activation": "ReLU", "lr": 1e-3, "model_epochs": 1,
+DEFAULTS = {"hidden": (32, 32), "activation": "ReLU", "lr": 1e-3, "model_epochs": 1,
             "mini_batch_size": 256}
 
 
 class ForwardModel(nn.Module):
-    """Φ(s, a) → s′, as s + f(s, a) (predicting the change learns far faster; the model is
-    still one of s′). With ``learn_std``, a learned per-dimension log σ_Φ (eq. 4.3)."""
+    """Φ(s, a) → s′, as s + f(s, a): the network f predicts the change s′ − s (which learns far
+    faster; the model is still one of s′). With ``learn_std``, a learned per-dimension
+    log σ_Φ (eq. 4.3)."""
 
     def __init__(self, obs_size, act_size, hidden, activation, learn_std=False):
         super().__init__()
@@ -37,9 +38,24 @@ class ForwardModel(nn.Module):
     def forward(self, obs, actions):
         return obs + self.net(torch.cat([obs, actions], dim=-1))
 
-    def log_prob(self, obs, actions, next_obs):
-        """log N(s′; Φ(s, a), σ_Φ²), summed over the state dimensions."""
-        return gaussian_log_prob(next_obs, self(obs, actions), self.log_std)
+
+class ModelBatch:
+    """A batch as the models use it, built once: the network input (s, a) and the observed
+    change s′ − s, so that s′_Φ − s′ = f(s, a) − (s′ − s)."""
+
+    def __init__(self, obs, actions, next_obs):
+        obs, actions, next_obs = (torch.as_tensor(a, dtype=torch.float32).reshape(len(a), -1)
+                                  for a in (obs, actions, next_obs))
+        self.inputs = torch.cat([obs, actions], dim=-1)
+        self.change = next_obs - obs
+
+    def __len__(self):
+        return len(self.inputs)
+
+    def rows(self, index):
+        part = ModelBatch.__new__(ModelBatch)
+        part.inputs, part.change = self.inputs[index], self.change[index]
+        return part
 
 
 class IntrinsicMethod:
@@ -55,46 +71,39 @@ class IntrinsicMethod:
         self.generator = torch.Generator().manual_seed(generator_seed)
         self.model = ForwardModel(obs_size, act_size, opts["hidden"], opts["activation"],
                                   self.learn_std)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=opts["lr"], fused=True)
+        self.optimizer = FusedAdam(self.model.parameters(), lr=opts["lr"])
 
-    @staticmethod
-    def tensors(obs, actions, next_obs):
-        """(B, width) float32 tensors: arrays are converted, float32 tensors (an in-process
-        agent's replay batch) are used as they are."""
-        return tuple(torch.as_tensor(a, dtype=torch.float32).reshape(len(a), -1)
-                     for a in (obs, actions, next_obs))
-
-    def learn(self, obs, actions, next_obs):
+    def learn(self, batch):
         """``model_epochs`` passes of shuffled mini-batches over the batch."""
-        n, size = len(obs), self.options["mini_batch_size"]
+        n, size = len(batch), self.options["mini_batch_size"]
         for _ in range(self.options["model_epochs"]):
             order = torch.randperm(n, generator=self.generator)
             for start in range(0, n, size):
-                index = order[start:start + size]
-                self.step(self.score_and_loss(obs[index], actions[index], next_obs[index])[1])
+                self.step(self.score_and_loss(batch.rows(order[start:start + size]))[1])
 
     def step(self, loss):
         self.optimizer.zero_grad()
         loss.backward()
         self.optimizer.step()
 
-    def scores_then_learn(self, obs, actions, next_obs):
+    def scores_then_learn(self, batch):
         """The model's per-transition scores *before* it learns from the batch, then the
         learning. A batch that is one mini-batch learnt once (an off-policy update's
         batch) takes one forward pass for both; larger ones are scored, then learnt."""
-        if self.options["model_epochs"] == 1 and len(obs) <= self.options["mini_batch_size"]:
-            scores, loss = self.score_and_loss(obs, actions, next_obs)
+        if self.options["model_epochs"] == 1 and len(batch) <= self.options["mini_batch_size"]:
+            scores, loss = self.score_and_loss(batch)
             self.step(loss)
             return scores
         with torch.no_grad():
-            scores = self.score_and_loss(obs, actions, next_obs)[0]
-        self.learn(obs, actions, next_obs)
+            scores = self.score_and_loss(batch)[0]
+        self.learn(batch)
         return scores
 
     def rewards(self, obs, actions, next_obs):
+        """R_im of every transition (float64 NumPy), then the model learns from them."""
         raise NotImplementedError
 
-    def score_and_loss(self, obs, actions, next_obs):
+    def score_and_loss(self, batch):
         """(per-transition score, detached; the model's training loss) from one forward."""
         raise NotImplementedError
 
@@ -119,13 +128,14 @@ class PredictionError(IntrinsicMethod):
     large errors still give a gradient."""
 
     def rewards(self, obs, actions, next_obs):
-        error = self.scores_then_learn(*self.tensors(obs, actions, next_obs))
+        error = self.scores_then_learn(ModelBatch(obs, actions, next_obs))
         return (error - error.min()).double().numpy()
 
-    def score_and_loss(self, obs, actions, next_obs):
-        prediction = self.model(obs, actions)
-        return (clipped_squared_error(prediction.detach(), next_obs),
-                nn.functional.huber_loss(prediction, next_obs, delta=1.0))
+    def score_and_loss(self, batch):
+        """Errors of f(s, a) against s′ − s: the same as of s′_Φ against s′."""
+        predicted_change = self.model.net(batch.inputs)
+        return (clipped_squared_error(predicted_change.detach(), batch.change),
+                nn.functional.huber_loss(predicted_change, batch.change, delta=1.0))
 
 
 class Surprisal(IntrinsicMethod):
@@ -134,15 +144,20 @@ class Surprisal(IntrinsicMethod):
     learn_std = True
 
     def rewards(self, obs, actions, next_obs):
-        obs, actions, next_obs = self.tensors(obs, actions, next_obs)
-        before = self.scores_then_learn(obs, actions, next_obs)
+        batch = ModelBatch(obs, actions, next_obs)
+        before = self.scores_then_learn(batch)
         with torch.inference_mode():
-            after = self.model.log_prob(obs, actions, next_obs)
+            after = self.log_prob(batch)
         return (after - before).double().numpy()
 
-    def score_and_loss(self, obs, actions, next_obs):
+    def log_prob(self, batch):
+        """log N(s′; Φ(s, a), σ_Φ²) = log N(s′ − s; f(s, a), σ_Φ²), summed over the state
+        dimensions."""
+        return gaussian_log_prob(batch.change, self.model.net(batch.inputs), self.model.log_std)
+
+    def score_and_loss(self, batch):
         """log P_Φ(s′|s, a) per transition, and the negative log-likelihood."""
-        log_prob = self.model.log_prob(obs, actions, next_obs)
+        log_prob = self.log_prob(batch)
         return log_prob.detach(), -log_prob.mean()
 
 
