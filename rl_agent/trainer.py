@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rl_agent.run_dir import EPOCH_FIELDS
+from rl_agent.run_dir import EPOCH_FIELDS, RunDirError
 
 
 @dataclass
@@ -51,7 +51,13 @@ class Trainer:
         state = self.run_dir.load_checkpoint()
         if state is None:
             return 0
-        self.agent.load_state_dict(state["agent"])
+        try:
+            self.agent.load_state_dict(state["agent"])
+        except (KeyError, ValueError, RuntimeError) as error:   # another version's networks
+            why = (str(error).strip().splitlines() or [repr(error)])[-1].strip()
+            raise RunDirError(f"{self.run_dir.checkpoint_file}: the checkpoint does not fit "
+                              f"this run's networks ({why}); delete the run directory to "
+                              "start over") from None
         self.epoch, self.total_samples = int(state["epoch"]), int(state["total_samples"])
         self.wall_time = float(state["wall_time"])
         if state.get("env_random_state") is not None:

@@ -1,4 +1,5 @@
 """Intrinsic rewards (thesis eq. 4.1–4.4), ROS-free."""
+import copy
 import math
 
 import numpy as np
@@ -122,3 +123,25 @@ def test_rewarder_is_seeded_and_checkpointable():
 def test_unknown_method_lists_the_valid_ones():
     with pytest.raises(ValueError, match="prediction_error, surprisal"):
         methods.make_method("curiosity", 3, 1)
+
+
+def test_fused_adam_matches_torch_adam_and_shares_its_checkpoint_layout():
+    from intrinsic_reward.nets import FusedAdam, mlp
+    torch.manual_seed(0)
+    ours_net = mlp([4, 8, 2], "ReLU")
+    torch_net = copy.deepcopy(ours_net)
+    ours = FusedAdam(ours_net.parameters(), lr=1e-2)
+    reference = torch.optim.Adam(torch_net.parameters(), lr=1e-2, fused=True)
+    rng = torch.Generator().manual_seed(1)
+    for _ in range(20):
+        x, y = torch.randn(16, 4, generator=rng), torch.randn(16, 2, generator=rng)
+        for net, optimizer in ((ours_net, ours), (torch_net, reference)):
+            optimizer.zero_grad()
+            (net(x) - y).pow(2).mean().backward()
+            optimizer.step()
+    for mine, theirs in zip(ours_net.parameters(), torch_net.parameters()):
+        assert torch.equal(mine, theirs)
+    loaded = FusedAdam(torch_net.parameters(), lr=1e-2)
+    loaded.load_state_dict(reference.state_dict())
+    assert all(torch.equal(a, b) for a, b in zip(loaded.exp_avg_sqs, ours.exp_avg_sqs))
+    assert float(loaded.steps[0]) == 20.0

@@ -373,3 +373,19 @@ def test_thesis_configs_build_both_agents_and_are_registered():
     ddpg = ALGORITHM_CLASSES["ddpg"](configs.load("ddpgswingupRARE"), 5, 1)
     assert (ddpg.action_centre, ddpg.action_half_range) == (0.0, 5.0)
     assert isinstance(ddpg.actor[-1], nn.Tanh)
+
+
+def test_resuming_a_checkpoint_of_other_networks_is_a_clear_error(tmp_path):
+    """An old run directory whose networks differ from this version's (another hidden
+    size) is refused with the file and the mismatch named, not a traceback."""
+    from rl_agent.run_dir import RunDir, RunDirError
+    from rl_agent.trainer import Trainer
+    env = tasks.VecTaskEnv("CartpoleStabShort-v0", 1, seed=0)
+    run_dir = RunDir(str(tmp_path / "run"))
+    run_dir.describe({"algo": "dqn"})
+    old = ALGORITHM_CLASSES["dqn"](small_config("dqn", hidden_shape=[8]), 5, 1)
+    Trainer(old, env, run_dir, 1, progress=lambda line: None).run()
+    new = ALGORITHM_CLASSES["dqn"](small_config("dqn", hidden_shape=[16]), 5, 1)
+    with pytest.raises(RunDirError, match=r"checkpoint\.pt: the checkpoint does not fit "
+                                          r"this run's networks \(size mismatch"):
+        Trainer(new, env, run_dir, 2, progress=lambda line: None).run()
