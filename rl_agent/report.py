@@ -6,7 +6,10 @@ condition are its replicates. Per condition and epoch: mean with a 95 % confiden
 interval over seeds (Student t), and the median. Figures: return against epoch and
 against samples (perceived, i.e. extrinsic, and shadow for sparse tasks). Tables: final
 returns, samples used, wall time, and the time split between sampling, algorithm update
-and intrinsic reward.
+and intrinsic reward; and milestones per seed: the first epoch whose mean return reaches
+0.9 of the maximum (how fast a condition converges, thesis §7.2) and, on sparse tasks,
+the first epoch in which any episode earned reward and how many epochs did (§7.5: "any
+actual received reward … correlates to a successful swing-up at least once").
 """
 import argparse
 import json
@@ -25,6 +28,7 @@ T_975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 
          2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064,
          2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
 FINAL_EPOCHS = 10    # "final return" = mean over a run's last 10 epochs
+REACHED_FRACTION = 0.9   # milestone: an epoch's mean return ≥ 0.9 of the task's maximum
 
 
 class ReportError(ValueError):
@@ -137,6 +141,53 @@ def summary_row(condition, runs):
     }
 
 
+def first_epoch(run, holds):
+    """The first epoch (as recorded) whose metrics row satisfies ``holds``, or None."""
+    return next((int(row["epoch"]) for row in run.rows if holds(row)), None)
+
+
+def milestone_row(condition, runs):
+    """Per seed (in seed order): the first epoch reaching REACHED_FRACTION of the maximum;
+    on sparse tasks also the first epoch with reward and the number of such epochs."""
+    spec = tasks.get_task(condition[2])
+    runs = sorted(runs, key=lambda run: run.seed)
+    row = {"algorithm": condition_name(condition)[0], "task": condition[2],
+           "seeds": [run.seed for run in runs],
+           "reached_epoch": [first_epoch(run, lambda r: spec.fraction_of_max(r["return_mean"])
+                                         >= REACHED_FRACTION) for run in runs]}
+    if spec.sparse:
+        rewarded = lambda r: r.get("return_max", r["return_mean"]) > 0.0  # noqa: E731
+        row["first_reward_epoch"] = [first_epoch(run, rewarded) for run in runs]
+        row["rewarded_epochs"] = [sum(1 for r in run.rows if rewarded(r)) for run in runs]
+        row["epochs"] = [len(run.rows) for run in runs]
+    return row
+
+
+def _per_seed(values):
+    found = [v for v in values if v is not None]
+    return f"{len(found)}/{len(values)}: " + ", ".join("–" if v is None else str(v)
+                                                      for v in values)
+
+
+def milestone_table(rows, sparse):
+    header = f"| algorithm | seeds | first epoch ≥ {REACHED_FRACTION:g} of max (runs: per seed) |"
+    rule = "|---|---|---|"
+    if sparse:
+        header += " first epoch with reward (runs: per seed) | epochs with reward (per seed) |"
+        rule += "---|---|"
+    lines = [header, rule]
+    for r in rows:
+        line = (f"| {r['algorithm']} | {', '.join(map(str, r['seeds']))} "
+                f"| {_per_seed(r['reached_epoch'])} |")
+        if sparse:
+            total, epochs = sum(r["rewarded_epochs"]), sum(r["epochs"])
+            line += (f" {_per_seed(r['first_reward_epoch'])} | "
+                     f"{', '.join(map(str, r['rewarded_epochs']))} "
+                     f"({total} of {epochs}) |")
+        lines.append(line)
+    return "\n".join(lines) + "\n"
+
+
 def plot_curves(conditions, key, against, path, title):
     import matplotlib
     matplotlib.use("Agg")
@@ -189,8 +240,12 @@ def write_report(runs, out):
     for task_id, conditions in by_task.items():
         spec = tasks.get_task(task_id)
         rows = [summary_row(c, members) for c, members in conditions.items()]
+        milestones = [milestone_row(c, members) for c, members in conditions.items()]
+        for row, milestone in zip(rows, milestones):
+            row["milestones"] = milestone
         summary.extend(rows)
-        text.append(f"\n## {task_id}\n\n{markdown_table(rows)}")
+        text.append(f"\n## {task_id}\n\n{markdown_table(rows)}\nMilestones per seed "
+                    f"(– : not reached):\n\n{milestone_table(milestones, spec.sparse)}")
         figures = [("return_mean", "epoch"), ("return_mean", "samples")]
         if spec.sparse:
             figures += [("shadow_return_mean", "epoch"), ("shadow_return_mean", "samples")]

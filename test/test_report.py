@@ -63,6 +63,30 @@ def test_report_tables_and_figures_on_known_runs(tmp_path):
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_milestones_per_seed_convergence_and_first_sparse_reward(tmp_path):
+    _synthetic_run(tmp_path / "fast", "ddpg", 0, 19000.0)       # 0.95 of max from epoch 3
+    _synthetic_run(tmp_path / "slow", "ddpg", 1, 100.0)         # never 0.9 of max
+    for seed, rewarded in enumerate(({4, 9, 10}, set())):
+        run = RunDir(str(tmp_path / f"sparse{seed}"))
+        run.describe({"algo": "dqn", "task": "CartpoleSwingShortSparse-v0", "config": {},
+                      "seed": seed, "intrinsic": {"intrinsic": "surprisal"}})
+        for epoch in range(1, 13):
+            row = dict.fromkeys(EPOCH_FIELDS, 0.0)
+            row.update(epoch=epoch, return_max=50.0 if epoch in rewarded else 0.0,
+                       total_samples=10 * epoch)
+            run.append_metrics(row)
+    runs = [report.load_run(str(p)) for p in sorted(tmp_path.iterdir())]
+    path = report.write_report(runs, str(tmp_path / "out"))
+    summary = {row["algorithm"]: row["milestones"] for row in
+               json.loads((tmp_path / "out" / "summary.json").read_text())}
+    assert summary["ddpg"]["reached_epoch"] == [3, None]
+    sparse = summary["dqn + surprisal"]
+    assert sparse["first_reward_epoch"] == [4, None] and sparse["rewarded_epochs"] == [3, 0]
+    text = open(path).read()
+    assert "| ddpg | 0, 1 | 1/2: 3, – |" in text
+    assert "| dqn + surprisal | 0, 1 | 0/2: –, – | 1/2: 4, – | 3, 0 (3 of 24) |" in text
+
+
 def test_report_cli_errors_are_one_line(tmp_path):
     result = subprocess.run([ROS2, "run", "rl_agent", "report", str(tmp_path / "missing")],
                             capture_output=True, text=True, timeout=60)

@@ -1,5 +1,5 @@
 # Issue 5 "effect" (thesis §7.2): DDPG with Prediction Error against plain DDPG on the
-# stabilisation task, 4 seeds, reduced budget (150 epochs). ddpgswingupRARE as in the
+# stabilisation task, 4 seeds, reduced budget (300 epochs). ddpgswingupRARE as in the
 # thesis does not learn at such a budget (600 epochs: 18 k samples, return 134), so this
 # grid uses the faster settings of the learning tests: ReLU (thesis §6.3's choice), an
 # update every 2 steps, τ = 0.01, actor learning rate 1e-3. intrinsic_scale 0.5.
@@ -9,8 +9,8 @@ algorithms: [ddpg]
 intrinsic: [none, prediction_error]
 tasks: [CartpoleStabShort-v0]
 seeds: [0, 1, 2, 3]
-epochs: 150
-parallel: 1
+epochs: 300
+parallel: 2
 plants: 2
 config:
   ddpg: {activation: ReLU, steps_between_updates: 2, target_network_update_factor: 0.01,
