@@ -5,13 +5,16 @@ Every run: CartpoleSwingShort-v0 (full-length episodes), 2 in-process plants, th
 config, seed 0, one torch thread; time = sampling + update + intrinsic of every epoch.
 The thesis measured ×2 (Surprisal) and ×7 (Prediction Error) for DQN/DDPG; goal ≤ ×1.3.
 ``ratio`` compares two runs (on a shared machine, noisy); ``direct`` is the same run's
-total time over its time without the intrinsic part, 1 / (1 − intrinsic share).
+total time over its time without the intrinsic part, 1 / (1 − intrinsic share). Each
+measurement is repeated (``--repeats``) and the medians are reported.
 
-    python benchmarks/intrinsic_overhead.py [--epochs-on 2] [--epochs-off 10] [--no-ros]
+    python benchmarks/intrinsic_overhead.py [--epochs-on 2] [--epochs-off 10] [--repeats 3]
+                                            [--no-ros]
 """
 import argparse
 import contextlib
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -64,7 +67,16 @@ def im_node(domain, method, agent_namespace, log_dir):
         log.close()
 
 
-def measure(algos, epochs_on, epochs_off, with_ros):
+def repeated(repeats, algo, method, epochs, intrinsic_factory):
+    """(median seconds per sample, median intrinsic share, samples, every share) over
+    ``repeats`` identical runs (the same seed: the same samples, only the timing varies)."""
+    runs = [seconds_per_sample(algo, method, epochs, intrinsic_factory) for _ in range(repeats)]
+    shares = [run[1] for run in runs]
+    return (statistics.median(run[0] for run in runs), statistics.median(shares), runs[0][2],
+            shares)
+
+
+def measure(algos, epochs_on, epochs_off, with_ros, repeats):
     rows = []
     local = lambda method, obs: LocalIntrinsic(method, obs, 1, seed=0)  # noqa: E731
     domain_lock = ros = None
@@ -75,13 +87,15 @@ def measure(algos, epochs_on, epochs_off, with_ros):
     try:
         for algo in algos:
             epochs = epochs_on if algo in ON_POLICY else epochs_off
-            base, _, base_samples = seconds_per_sample(algo, "none", epochs, local)
+            base, _, base_samples, _ = repeated(repeats, algo, "none", epochs, local)
             for method in METHODS[1:]:
-                per_sample, share, samples = seconds_per_sample(algo, method, epochs, local)
+                per_sample, share, samples, shares = repeated(repeats, algo, method, epochs,
+                                                              local)
                 row = {"algo": algo, "method": method, "transport": "local",
                        "seconds_per_sample": per_sample, "baseline_seconds_per_sample": base,
                        "ratio": per_sample / base, "intrinsic_share": share,
-                       "samples": samples, "baseline_samples": base_samples}
+                       "intrinsic_shares": shares, "samples": samples,
+                       "baseline_samples": base_samples}
                 rows.append(row)
                 print(f"{algo:5s} {method:17s} local  ×{row['ratio']:.2f}", flush=True)
                 if with_ros:
@@ -90,11 +104,11 @@ def measure(algos, epochs_on, epochs_off, with_ros):
                             im_node(domain, method, node.get_fully_qualified_name(), logs):
                         remote = lambda m, obs: RosIntrinsic(  # noqa: E731
                             node, executor, m, obs, 1, seed=0, timeout=60.0).connect()
-                        per_sample, share, samples = seconds_per_sample(algo, method, epochs,
-                                                                        remote)
+                        per_sample, share, samples, shares = repeated(repeats, algo, method,
+                                                                      epochs, remote)
                     rows.append({**row, "transport": "ros", "seconds_per_sample": per_sample,
                                  "ratio": per_sample / base, "intrinsic_share": share,
-                                 "samples": samples})
+                                 "intrinsic_shares": shares, "samples": samples})
                     print(f"{algo:5s} {method:17s} ros    ×{per_sample / base:.2f}", flush=True)
     finally:
         if ros is not None:
@@ -108,13 +122,17 @@ def main():
     parser.add_argument("--epochs-on", type=int, default=2, help="epochs for TRPO/PPO")
     parser.add_argument("--epochs-off", type=int, default=10, help="epochs for DQN/DDPG")
     parser.add_argument("--algos", nargs="+", default=list(ALGORITHM_CLASSES))
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="identical runs per measurement; the medians are reported")
     parser.add_argument("--no-ros", action="store_true", help="skip the IM-node transport")
     args = parser.parse_args()
     common.use_one_thread()
     start = time.monotonic()
-    rows = measure(args.algos, args.epochs_on, args.epochs_off, not args.no_ros)
+    rows = measure(args.algos, args.epochs_on, args.epochs_off, not args.no_ros,
+                   args.repeats)
     for row in rows:
         row["direct_ratio"] = 1.0 / (1.0 - row["intrinsic_share"])
+        row["direct_ratios"] = [1.0 / (1.0 - share) for share in row["intrinsic_shares"]]
     common.print_table(
         ("algo", "method", "transport", "ms/sample", "baseline", "ratio", "IM share", "direct"),
         [(r["algo"], r["method"], r["transport"], f"{1e3 * r['seconds_per_sample']:.3f}",
