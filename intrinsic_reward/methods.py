@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from intrinsic_reward.nets import FusedAdam, gaussian_log_prob, mlp
+from intrinsic_reward.nets import FusedAdam, gaussian_log_prob, mlp, standardised_log_prob
 
 METHODS = ("prediction_error", "surprisal")
 DEFAULTS = {"hidden": (32, 32), "activation": "ReLU", "lr": 1e-3, "model_epochs": 1,
@@ -79,23 +79,32 @@ class IntrinsicMethod:
         for _ in range(self.options["model_epochs"]):
             order = torch.randperm(n, generator=self.generator)
             for start in range(0, n, size):
-                self.step(self.score_and_loss(batch.rows(order[start:start + size]))[1])
+                self.scores_and_step(batch.rows(order[start:start + size]))
 
-    def step(self, loss):
+    def scores_and_step(self, batch):
+        """The batch's per-transition scores from one forward pass, then one Adam step on the
+        model's loss. The loss's gradient with respect to the network output f(s, a) (and
+        σ_Φ) is written out in :meth:`score_and_gradient`, so backpropagation runs through
+        the network only: about a third less autograd work per off-policy update."""
+        predicted_change = self.model.net(batch.inputs)
+        with torch.no_grad():
+            scores, output_gradient, log_std_gradient = self.score_and_gradient(
+                predicted_change, batch)
         self.optimizer.zero_grad()
-        loss.backward()
+        if log_std_gradient is not None:
+            self.model.log_std.grad = log_std_gradient
+        predicted_change.backward(output_gradient)
         self.optimizer.step()
+        return scores
 
     def scores_then_learn(self, batch):
         """The model's per-transition scores *before* it learns from the batch, then the
         learning. A batch that is one mini-batch learnt once (an off-policy update's
         batch) takes one forward pass for both; larger ones are scored, then learnt."""
         if self.options["model_epochs"] == 1 and len(batch) <= self.options["mini_batch_size"]:
-            scores, loss = self.score_and_loss(batch)
-            self.step(loss)
-            return scores
+            return self.scores_and_step(batch)
         with torch.no_grad():
-            scores = self.score_and_loss(batch)[0]
+            scores = self.score_and_gradient(self.model.net(batch.inputs), batch)[0]
         self.learn(batch)
         return scores
 
@@ -103,8 +112,9 @@ class IntrinsicMethod:
         """R_im of every transition (float64 NumPy), then the model learns from them."""
         raise NotImplementedError
 
-    def score_and_loss(self, batch):
-        """(per-transition score, detached; the model's training loss) from one forward."""
+    def score_and_gradient(self, predicted_change, batch):
+        """(per-transition score, ∂loss/∂f of the training loss, ∂loss/∂log σ_Φ or None) for
+        the network's predicted changes f(s, a) of a batch."""
         raise NotImplementedError
 
     def state_dict(self):
@@ -117,29 +127,30 @@ class IntrinsicMethod:
         self.generator.set_state(state["generator"])
 
 
-def clipped_squared_error(prediction, target):
-    """Per-sample mean over state dimensions of clip(s′_Φ − s′, −1, 1)²   (eq. 4.2)."""
-    return torch.clamp(prediction - target, -1.0, 1.0).pow(2).mean(-1)
+def clipped_error(prediction, target):
+    """clip(s′_Φ − s′, −1, 1) per state dimension (eq. 4.2)."""
+    return torch.clamp(prediction - target, -1.0, 1.0)
 
 
 class PredictionError(IntrinsicMethod):
     """Eq. 4.2 with the batch-minimum baseline. The model is trained on the same clipped
-    error (the thesis's "mean squared error clamped to [0, 1]"), as a Huber loss so that
-    large errors still give a gradient."""
+    error (the thesis's "mean squared error clamped to [0, 1]"), as a Huber loss (δ = 1,
+    mean over rows and dimensions) so that large errors still give a gradient."""
 
     def rewards(self, obs, actions, next_obs):
         error = self.scores_then_learn(ModelBatch(obs, actions, next_obs))
         return (error - error.min()).double().numpy()
 
-    def score_and_loss(self, batch):
-        """Errors of f(s, a) against s′ − s: the same as of s′_Φ against s′."""
-        predicted_change = self.model.net(batch.inputs)
-        return (clipped_squared_error(predicted_change.detach(), batch.change),
-                nn.functional.huber_loss(predicted_change, batch.change, delta=1.0))
+    def score_and_gradient(self, predicted_change, batch):
+        """With e = clip(f − (s′ − s), −1, 1) = clip(s′_Φ − s′, −1, 1): the score (1/N_s) Σ e²
+        (eq. 4.2) and the Huber loss's gradient e / (B · N_s)."""
+        error = clipped_error(predicted_change, batch.change)
+        return error.pow(2).mean(-1), error / error.numel(), None
 
 
 class Surprisal(IntrinsicMethod):
-    """Eq. 4.3–4.4: the model's log-likelihood gain on each transition across one update."""
+    """Eq. 4.3–4.4: the model's log-likelihood gain on each transition across one update.
+    The model is trained on the mean negative log-likelihood."""
 
     learn_std = True
 
@@ -155,10 +166,14 @@ class Surprisal(IntrinsicMethod):
         dimensions."""
         return gaussian_log_prob(batch.change, self.model.net(batch.inputs), self.model.log_std)
 
-    def score_and_loss(self, batch):
-        """log P_Φ(s′|s, a) per transition, and the negative log-likelihood."""
-        log_prob = self.log_prob(batch)
-        return log_prob.detach(), -log_prob.mean()
+    def score_and_gradient(self, predicted_change, batch):
+        """With z = (s′ − s − f)/σ: log P_Φ(s′|s, a) per transition, and the gradients of
+        −(1/B) Σ log P: ∂/∂f = −z/(σ B), ∂/∂log σ = (1/B) Σ (1 − z²)."""
+        log_std = self.model.log_std
+        inverse_std = torch.exp(-log_std)
+        z = (batch.change - predicted_change) * inverse_std
+        return (standardised_log_prob(z, log_std), z * inverse_std * (-1.0 / len(z)),
+                (1.0 - z * z).mean(0))
 
 
 METHOD_CLASSES = {"prediction_error": PredictionError, "surprisal": Surprisal}

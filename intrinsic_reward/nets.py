@@ -26,10 +26,13 @@ def mlp(sizes, activation, output_activation=None):
 
 
 def gaussian_log_prob(x, mean, log_std):
-    """log N(x; μ, diag σ²) summed over the last dimension, as −½ Σ z² − Σ log σ − (d/2) log 2π
-    with z = (x − μ)/σ: the fewest tensor operations, since it runs on every model and
-    policy update."""
-    z = (x - mean) * torch.exp(-log_std)
+    """log N(x; μ, diag σ²) summed over the last dimension."""
+    return standardised_log_prob((x - mean) * torch.exp(-log_std), log_std)
+
+
+def standardised_log_prob(z, log_std):
+    """The same from z = (x − μ)/σ: −½ Σ z² − Σ log σ − (d/2) log 2π (few tensor operations:
+    it runs on every model and policy update)."""
     return -0.5 * (z * z).sum(-1) - log_std.sum(-1) - z.shape[-1] * HALF_LOG_2PI
 
 

@@ -145,3 +145,29 @@ def test_fused_adam_matches_torch_adam_and_shares_its_checkpoint_layout():
     loaded.load_state_dict(reference.state_dict())
     assert all(torch.equal(a, b) for a, b in zip(loaded.exp_avg_sqs, ours.exp_avg_sqs))
     assert float(loaded.steps[0]) == 20.0
+
+
+@pytest.mark.parametrize("method_class, autograd_loss", [
+    (PredictionError, lambda method, batch: torch.nn.functional.huber_loss(
+        method.model.net(batch.inputs), batch.change, delta=1.0)),
+    (Surprisal, lambda method, batch: -method.log_prob(batch).mean()),
+])
+def test_written_out_loss_gradients_equal_autograd(method_class, autograd_loss):
+    """The model's training step uses the loss gradients written out in score_and_gradient;
+    they equal autograd's through the same loss (errors beyond the clip included)."""
+    method = method_class(3, 1, seed=0)
+    rng = np.random.default_rng(4)
+    obs, actions, next_obs = _linear_system_batch(rng, n=64)
+    next_obs[:5] += 3.0                                        # clipped rows of eq. 4.2
+    batch = methods.ModelBatch(obs, actions, next_obs)
+    parameters = list(method.model.parameters())
+    expected = torch.autograd.grad(autograd_loss(method, batch), parameters)
+    predicted = method.model.net(batch.inputs)
+    with torch.no_grad():
+        _, output_gradient, log_std_gradient = method.score_and_gradient(predicted, batch)
+    written = list(torch.autograd.grad(predicted, list(method.model.net.parameters()),
+                                       output_gradient))
+    if log_std_gradient is not None:                           # parameters() lists it first
+        written.insert(0, log_std_gradient)
+    for ours, theirs in zip(written, expected, strict=True):
+        torch.testing.assert_close(ours, theirs, rtol=1e-5, atol=1e-7)
