@@ -79,9 +79,10 @@ class FusedAdam:
         groups = state_dict["param_groups"]
         if len(groups) != 1 or len(groups[0]["params"]) != len(self.params):
             raise ValueError("optimizer state is for a different set of parameters")
-        for i, (step, m, v) in enumerate(zip(self.steps, self.exp_avgs, self.exp_avg_sqs)):
+        for i, tensors in enumerate(zip(self.steps, self.exp_avgs, self.exp_avg_sqs)):
             saved = state_dict["state"].get(i) or state_dict["state"].get(str(i))
-            if saved is None:
-                step.zero_(), m.zero_(), v.zero_()
-            else:
-                step.copy_(saved["step"]), m.copy_(saved["exp_avg"]), v.copy_(saved["exp_avg_sq"])
+            for tensor, key in zip(tensors, ("step", "exp_avg", "exp_avg_sq")):
+                if saved is None:        # never stepped
+                    tensor.zero_()
+                else:
+                    tensor.copy_(saved[key])

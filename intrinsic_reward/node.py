@@ -6,10 +6,10 @@ Subscribes ``<agent>/transitions`` and answers every batch on ``<agent>/rewards`
 ``[r_ex, r_im, r_aug]`` per row and the same batch id (layout: intrinsic_reward.protocol).
 Parameters: ``method`` (``prediction_error`` | ``surprisal``), ``scale`` (C of eq. 4.1
 for batches whose header leaves it to the node, i.e. sends a negative scale; the agents
-send their own, decayed C), ``agent`` (the agent's namespace, default ``/train``), ``threads`` (torch threads, default 1: more
-only spin against the agent on a small machine). A
-malformed batch (wrong width, NaN, another method than this node's) is answered with an
-error the agent reports, and logged; the node keeps running.
+send their own, decayed C), ``agent`` (the agent's namespace, default ``/train``),
+``threads`` (torch threads, default 1: more only spin against the agent on a small
+machine). A malformed batch (wrong width, NaN, another method than this node's) is
+answered with an error the agent reports, and logged; the node keeps running.
 """
 import torch
 from std_msgs.msg import Float64MultiArray

@@ -15,9 +15,10 @@ import numpy as np
 import torch
 from torch import nn
 
+from intrinsic_reward.nets import FusedAdam
 from rl_agent.networks import mlp
 from rl_agent.noise import OrnsteinUhlenbeck
-from rl_agent.off_policy import OffPolicyAgent, adam
+from rl_agent.off_policy import OffPolicyAgent
 
 
 def ddpg_target(rewards, next_q_target, terminated, gamma):
@@ -53,8 +54,8 @@ class DDPG(OffPolicyAgent):
         self.critic = Critic(obs_size, act_size, hidden, activation)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.actor_optimizer = adam(self.actor.parameters(), config["l_rate_actor"])
-        self.critic_optimizer = adam(self.critic.parameters(), config["l_rate_critic"])
+        self.actor_optimizer = FusedAdam(self.actor.parameters(), lr=config["l_rate_actor"])
+        self.critic_optimizer = FusedAdam(self.critic.parameters(), lr=config["l_rate_critic"])
         self.noise = OrnsteinUhlenbeck(0, config["ou_theta"], config["ou_sigma"])
         low, high = config["action_space"]
         self.action_centre, self.action_half_range = (high + low) / 2.0, (high - low) / 2.0

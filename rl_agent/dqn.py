@@ -10,9 +10,10 @@ import copy
 import numpy as np
 import torch
 
+from intrinsic_reward.nets import FusedAdam
 from rl_agent.networks import mlp
 from rl_agent.noise import EpsilonGreedy
-from rl_agent.off_policy import OffPolicyAgent, adam
+from rl_agent.off_policy import OffPolicyAgent
 
 
 def dqn_target(rewards, next_q_target, terminated, gamma, next_q_online=None):
@@ -47,7 +48,7 @@ class DQN(OffPolicyAgent):
         sizes = [obs_size, *config["hidden_shape"], len(self.voltages)]
         self.q = mlp(sizes, config["activation"])
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
-        self.optimizer = adam(self.q.parameters(), config["l_rate"])
+        self.optimizer = FusedAdam(self.q.parameters(), lr=config["l_rate"])
         self.exploration = EpsilonGreedy(config["epsilon"], config["epsilon_decay"],
                                          config["epsilon_min"])
 

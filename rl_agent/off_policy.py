@@ -24,15 +24,8 @@ import time
 import numpy as np
 import torch
 
-from intrinsic_reward.nets import FusedAdam
 from rl_agent.replay_buffer import ReplayBuffer
 from rl_agent.trainer import EpochResult
-
-
-def adam(parameters, lr):
-    """Adam, fused and without torch.optim's per-step bookkeeping (intrinsic_reward.nets:
-    a third of the optimiser time of the default at these network sizes on one CPU thread)."""
-    return FusedAdam(parameters, lr=lr)
 
 
 class OffPolicyAgent:
