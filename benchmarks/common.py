@@ -104,6 +104,18 @@ def machine():
             "torch_threads": torch.get_num_threads(), "load_average_1min": load_average()}
 
 
+def skipped_without_sb3(program):
+    """True (after one line on stdout) when stable-baselines3 is not installed: the SB3
+    comparisons then skip with exit 0."""
+    try:
+        import stable_baselines3  # noqa: F401
+    except ImportError:
+        print(f"{program}: skipped: stable-baselines3 is not installed (install it into the "
+              "venv only: .venv/bin/pip install stable-baselines3)")
+        return True
+    return False
+
+
 def speed_ratios(ours, theirs):
     """Wall time, CPU time and time per sample of our run over the other library's
     (records with ``seconds``, ``cpu_seconds``, ``samples_per_s``)."""

@@ -51,14 +51,6 @@ SB3_FROM_OURS = {
 }
 
 
-def sb3_installed():
-    try:
-        import stable_baselines3  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 def split_activation_policy(actor_activation, critic_activation):
     """SB3's ``MlpPolicy`` with ``critic_activation`` in the value network (SB3 has one
     ``activation_fn`` for both networks, ours one per network); the policy network keeps
@@ -213,9 +205,7 @@ def main(argv=None):
     parser.add_argument("--eval-episodes", type=int, default=4)
     parser.add_argument("--quick", action="store_true", help="1 seed x 10k samples, no JSON")
     args = parser.parse_args(argv)
-    if not sb3_installed():
-        print("sb3_comparison: skipped: stable-baselines3 is not installed (install it into "
-              "the venv only: .venv/bin/pip install stable-baselines3)")
+    if common.skipped_without_sb3("sb3_comparison"):
         return 0
     if args.quick:
         args.seeds, args.samples = QUICK["seeds"], QUICK["samples"]

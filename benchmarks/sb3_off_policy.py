@@ -52,14 +52,6 @@ EVAL_EPISODES = {"dqn": 5, "ddpg": 10}
 QUICK = {"seeds": [0], "scale": 0.2}
 
 
-def sb3_installed():
-    try:
-        import stable_baselines3  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 def discrete_voltages(env, voltages):
     """``env`` with a Discrete(len(voltages)) action space, index i applying voltages[i]."""
     import gymnasium
@@ -220,9 +212,7 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true", help="1 seed, budgets x 0.2")
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args(argv)
-    if not sb3_installed():
-        print("sb3_off_policy: stable-baselines3 is not installed; skipped "
-              "(.venv/bin/pip install stable-baselines3)")
+    if common.skipped_without_sb3("sb3_off_policy"):
         return 0
     if args.quick:
         args.seeds, args.scale = QUICK["seeds"], QUICK["scale"]
