@@ -27,11 +27,11 @@ EXECUTABLES = {
         "train": "rl_agent.train_node:main",
         "run": "rl_agent.run_node:main",
         "system": "rl_agent.system:main",
-        "report": "rl_agent.report:main",
-        "experiment": "rl_agent.experiment:main",
-        "record": "rl_agent.record_node:main",
-        "replay": "rl_agent.replay_node:main",
-        "recover": "rl_agent.recover:main",
+        "report": "rl_agent.analysis.report:main",
+        "experiment": "rl_agent.analysis.experiment:main",
+        "record": "rl_agent.recording.record_node:main",
+        "replay": "rl_agent.recording.replay_node:main",
+        "recover": "rl_agent.recording.recover:main",
     },
 }
 
@@ -61,8 +61,10 @@ def _write_executable(package, name, target):
             "#!/usr/bin/env python3\n"
             f'"""ros2 run {package} {name}"""\n'
             "import sys\n\n"
-            f"from {module} import {function}\n\n"
+            "from cartpole_sim.ros_common.ament import ensure_ament_prefix_path\n\n"
             'if __name__ == "__main__":\n'
+            "    ensure_ament_prefix_path()\n"
+            f"    from {module} import {function}\n"
             f"    sys.exit({function}())\n"
         )
     os.chmod(path, os.stat(path).st_mode | stat.S_IXUSR | stat.S_IXGRP | stat.S_IXOTH)
@@ -96,8 +98,8 @@ setup(
     packages=find_packages(include=[f"{p}*" for p in ROS_PACKAGES]),
     python_requires=">=3.10",
     install_requires=PINNED_REQUIREMENTS,
-    extras_require={"test": ["pytest==9.2.0", "rosbags==0.11.9"]},
+    extras_require={"test": ["pytest==9.2.0", "rosbags==0.11.9", "flake8==7.3.0"]},
     data_files=_data_files(),
-    entry_points={"console_scripts": ["ros2=cartpole_sim.ros2_shim:main"]},
+    entry_points={"console_scripts": ["ros2=cartpole_sim.ros_common.ros2_shim:main"]},
     zip_safe=False,
 )

@@ -9,6 +9,10 @@ import os
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+from cartpole_sim.ros_common.ament import ensure_ament_prefix_path  # noqa: E402
+
+ensure_ament_prefix_path()     # what the entry points do: the ament index needs the venv
+
 import contextlib  # noqa: E402
 import fcntl  # noqa: E402
 import json  # noqa: E402
@@ -47,7 +51,7 @@ def load_config(algo, **overrides):
 
 def make_agent(algo, config, env, seed):
     """An agent of ``algo`` for ``env`` (a VecTaskEnv), seeded like the train node does."""
-    from rl_agent.algorithms import ALGORITHM_CLASSES
+    from rl_agent.algorithms.registry import ALGORITHM_CLASSES
     return ALGORITHM_CLASSES[algo](config, env.spec.observation_size, 1, seed=seed)
 
 
@@ -153,7 +157,7 @@ def write_results(name, data):
     return path
 
 
-# --- ROS: a private domain, sim processes, an in-process node ----------------------------------------
+# --- ROS: a private domain, sim processes, an in-process node -----------------------------
 
 def acquire_ros_domain():
     """(domain, lock handle): a ROS_DOMAIN_ID no other run holds, with the flock scheme of
@@ -177,7 +181,7 @@ class SimProcesses:
     clean`` if one had to be killed)."""
 
     def __init__(self, count, domain, log_dir):
-        from cartpole_sim.launch import ProcessGroup, ros2_command
+        from cartpole_sim.ros_common.launch import ProcessGroup, ros2_command
         self.group = ProcessGroup(dict(os.environ, ROS_DOMAIN_ID=str(domain),
                                        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                                        PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0"))
@@ -219,7 +223,7 @@ def ros_client(domain, name="benchmark"):
     import rclpy
     from rclpy.node import Node
 
-    from cartpole_sim.node_tools import make_executor
+    from cartpole_sim.ros_common.process import make_executor
     os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     context = rclpy.Context()
     context.init(domain_id=domain)

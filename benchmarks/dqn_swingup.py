@@ -36,7 +36,7 @@ def greedy_returns(agent, episodes):
     """Returns of ``episodes`` greedy episodes, side by side, from the start states of
     ``VecTaskEnv(TASK, episodes, seed=EVAL_SEED)`` (the same every time)."""
     from cartpole_sim import tasks
-    from rl_agent.rollout import collect_episodes
+    from rl_agent.algorithms.rollout import collect_episodes
     env = tasks.VecTaskEnv(TASK, episodes, seed=EVAL_SEED)
     rollout = collect_episodes(env, lambda obs: (agent.act_deterministic(obs),
                                                  np.zeros(len(obs))), episodes)

@@ -24,9 +24,9 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import common  # noqa: E402
 
 from cartpole_sim import tasks  # noqa: E402
-from cartpole_sim.launch import ros2_command  # noqa: E402
+from cartpole_sim.ros_common.launch import ros2_command  # noqa: E402
 from rl_agent import config as configs  # noqa: E402
-from rl_agent.algorithms import ALGORITHM_CLASSES  # noqa: E402
+from rl_agent.algorithms.registry import ALGORITHM_CLASSES  # noqa: E402
 from rl_agent.intrinsic import LocalIntrinsic  # noqa: E402
 
 TASK = "CartpoleSwingShort-v0"

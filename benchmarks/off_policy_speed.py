@@ -46,7 +46,7 @@ def run_cell(algo, env, seed, epochs):
         result = agent.run_epoch(env)
         rows.append({"samples": result.samples, "return_mean": round(float(
             result.episode_returns.mean()), 3), "sample_time": result.sample_time,
-            "update_time": result.update_time, "updates": int(result.figures["updates"])})
+            "update_time": result.update_time, "updates": int(result.statistics["updates"])})
     start = time.perf_counter()
     handle = io.BytesIO()
     torch.save(agent.state_dict(), handle)

@@ -28,9 +28,9 @@ from pathlib import Path
 
 import common
 
-from cartpole_sim import node_tools
-from rl_agent import bag
-from rl_agent.record_node import recorder_command
+from cartpole_sim import contract
+from rl_agent.recording.reader import BagReader
+from rl_agent.recording.topics import recorder_command
 
 EPISODE_TRANSITIONS = 2000
 HOLD_STEPS = 5
@@ -65,7 +65,7 @@ class Recorder:
         os.killpg(self.process.pid, signal.SIGINT)
         self.process.wait(timeout=60)
         recorded = {}
-        with bag.BagReader(str(self.out)) as reader:
+        with BagReader(str(self.out)) as reader:
             for message in reader.messages():
                 count, size = recorded.get(message.topic, (0, 0))
                 recorded[message.topic] = (count + 1, size + len(message.data))
@@ -147,10 +147,10 @@ def flood_env(domain):
 def flood(node, executor, recorder, quick):
     """JointStates at each of FLOOD_RATES on its own topic; drops per rate."""
     from sensor_msgs.msg import JointState
-    cdr = node_tools.JointStateCdr()
+    cdr = contract.JointStateCdr()
     results = []
     publishers = {rate: node.create_publisher(JointState, f"/flood_{rate}",
-                                              node_tools.STATE_QOS) for rate in FLOOD_RATES}
+                                              contract.STATE_QOS) for rate in FLOOD_RATES}
     recorder.wait_for(*(f"/flood_{rate}" for rate in FLOOD_RATES))
     for publisher in publishers.values():
         while publisher.get_subscription_count() < 1:

@@ -2,7 +2,7 @@
 run: same task (CartpoleStabShort-v0), same sample budget, same seeds, same number of
 envs; then each final policy is evaluated deterministically on the same episodes.
 
-- Ours: :class:`rl_agent.ppo.PPO` on our :class:`cartpole_sim.tasks.VecTaskEnv` directly
+- Ours: :class:`rl_agent.algorithms.ppo.PPO` on our :class:`cartpole_sim.tasks.VecTaskEnv` directly
   (``make_task_env(..., "local", seed)``, what ``ros2 run rl_agent train -p
   transport:=local`` uses); epochs of whole episodes until the budget is reached (the last
   epoch may overshoot it).
@@ -58,7 +58,7 @@ def split_activation_policy(actor_activation, critic_activation):
     from stable_baselines3.common.policies import ActorCriticPolicy
     from torch import nn
 
-    from rl_agent.networks import ACTIVATIONS
+    from rl_agent.algorithms.networks import ACTIVATIONS
     actor_type, critic_type = ACTIVATIONS[actor_activation], ACTIVATIONS[critic_activation]
 
     class SplitActivationPolicy(ActorCriticPolicy):
@@ -73,7 +73,7 @@ def split_activation_policy(actor_activation, critic_activation):
 def sb3_arguments(config, n_steps, max_grad_norm):
     """Keyword arguments of ``stable_baselines3.PPO`` mapped from our config; a
     ``max_grad_norm`` of 0 turns SB3's gradient clipping off (ours has none)."""
-    from rl_agent.networks import ACTIVATIONS
+    from rl_agent.algorithms.networks import ACTIVATIONS
     policy = split_activation_policy(config["activation_actor"], config["activation_critic"])
     return {
         "policy": policy, "n_steps": n_steps, "batch_size": config["mini_batch_size"],
@@ -229,7 +229,7 @@ def main(argv=None):
         "stable_baselines3": stable_baselines3.__version__, "samples_budget": args.samples,
         "envs": args.envs, "seeds": args.seeds, "eval_episodes": args.eval_episodes,
         "evaluation_seeds_from": common.EVALUATION_SEED,
-        "ours_side": "rl_agent.ppo.PPO on cartpole_sim VecTaskEnv (make_task_env local)",
+        "ours_side": "rl_agent.algorithms.ppo.PPO on cartpole_sim VecTaskEnv (make_task_env local)",
         "sb3_side": "stable_baselines3.PPO on gymnasium.make(task) (our adapter), DummyVecEnv",
         "our_config": {k: v for k, v in config.items()}, "sb3_arguments": sb3,
         "mapping": SB3_FROM_OURS,

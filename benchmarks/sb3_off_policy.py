@@ -1,9 +1,9 @@
 """Our DQN and DDPG against Stable-Baselines3's, side by side in one run: DQN on
 CartpoleStabShort-v0, DDPG on Pendulum-v0 (the tasks and hyperparameters of
-test/test_learning_off_policy.py), same sample budget, same seeds, one env each; then
+test/test_learning.py), same sample budget, same seeds, one env each; then
 every final policy is evaluated deterministically on the same episodes.
 
-- Ours: :class:`rl_agent.dqn.DQN` / :class:`rl_agent.ddpg.DDPG` on our
+- Ours: :class:`rl_agent.algorithms.dqn.DQN` / :class:`rl_agent.algorithms.ddpg.DDPG` on our
   :class:`cartpole_sim.tasks.VecTaskEnv` (one plant, seed s), epochs of one episode until
   the budget is reached (the last epoch may overshoot it).
 - SB3: ``stable_baselines3.DQN`` / ``DDPG`` on ``gymnasium.make(task)`` (our Gymnasium
@@ -68,7 +68,7 @@ def discrete_voltages(env, voltages):
 
 
 def sb3_dqn_arguments(config):
-    from rl_agent.networks import ACTIVATIONS
+    from rl_agent.algorithms.networks import ACTIVATIONS
     return {"learning_rate": config["l_rate"], "buffer_size": config["replay_storage_size"],
             "learning_starts": config["batch_size"], "batch_size": config["batch_size"],
             "tau": 1.0, "gamma": config["gamma"],
@@ -85,7 +85,7 @@ def sb3_ddpg_arguments(config):
     import numpy as np
     from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise
 
-    from rl_agent.networks import ACTIVATIONS
+    from rl_agent.algorithms.networks import ACTIVATIONS
     if config["l_rate_actor"] != config["l_rate_critic"]:
         raise ValueError("SB3's DDPG has one learning rate for actor and critic")
     noise = OrnsteinUhlenbeckActionNoise(np.zeros(1), config["ou_sigma"] * np.ones(1),
@@ -117,7 +117,7 @@ def train_ours(algo, config, seed, budget):
     while samples < budget:
         result = agent.run_epoch(env)
         samples += result.samples
-        updates += int(result.figures["updates"])
+        updates += int(result.statistics["updates"])
         training_returns += [round(float(r), 2) for r in result.episode_returns]
     seconds, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     return (lambda obs: agent.act_deterministic(obs[None])[0]), {

@@ -3,15 +3,16 @@
 In one run, between this process (the client) and one server process each:
 
 (a) floor: a bare rclpy echo node (std_msgs/Float64 in, the same bytes straight back out)
-    with the plant topics' QoS (node_tools.COMMAND_QOS in, STATE_QOS out) and the same
-    executor style (EventsExecutor driven by spin_once, node_tools.run_node);
+    with the plant topics' QoS (contract.COMMAND_QOS in, STATE_QOS out) and the same
+    executor style (EventsExecutor driven by spin_once, process.run_node);
 (b) sim: ``ros2 run cartpole_sim sim`` in lockstep with hold_steps=1, one command in,
     one JointState out.
 
 The client is the same code for both: it publishes a pre-serialized Float64 and waits
 for the reply on a raw subscription (so client-side deserialisation does not blur the
 comparison). Many short rounds alternate floor and sim (ABBA order) so that load from
-other work on the machine hits both alike. Prints a table and writes benchmarks/results/sim_node_latency.json.
+other work on the machine hits both alike. Prints a table and writes
+benchmarks/results/sim_node_latency.json.
 
     .venv/bin/python benchmarks/sim_node_latency.py [--rounds 40] [--round-trips 500]
 """
@@ -44,17 +45,18 @@ def echo_main():
     from rclpy.node import Node
     from std_msgs.msg import Float64
 
-    from cartpole_sim import node_tools
+    from cartpole_sim import contract
+    from cartpole_sim.ros_common import process
 
     class Echo(Node):
         def __init__(self):
             super().__init__("echo", namespace=ECHO_NAMESPACE)
             # the reply topic carries Float64 bytes; its QoS is the state topic's
-            publisher = self.create_publisher(Float64, "pong", node_tools.STATE_QOS)
+            publisher = self.create_publisher(Float64, "pong", contract.STATE_QOS)
             self.create_subscription(Float64, "ping", publisher.publish,
-                                     node_tools.COMMAND_QOS, raw=True)
+                                     contract.COMMAND_QOS, raw=True)
 
-    return node_tools.run_node(Echo, program="echo", args=[sys.argv[0]])
+    return process.run_node(Echo, program="echo", args=[sys.argv[0]])
 
 
 # --- the client ---------------------------------------------------------------------------
@@ -85,14 +87,14 @@ class Target:
     def __init__(self, node, name, command_topic, reply_topic, reply_type, check):
         from std_msgs.msg import Float64
 
-        from cartpole_sim import node_tools
+        from cartpole_sim import contract
         self.name = name
         self.replies = 0
         self.check = check
         self.last = None
-        self.publisher = node.create_publisher(Float64, command_topic, node_tools.COMMAND_QOS)
+        self.publisher = node.create_publisher(Float64, command_topic, contract.COMMAND_QOS)
         self.subscription = node.create_subscription(reply_type, reply_topic, self.on_reply,
-                                                     node_tools.STATE_QOS, raw=True)
+                                                     contract.STATE_QOS, raw=True)
         self.latencies_ns = []
         self.seconds = 0.0
 
@@ -159,18 +161,19 @@ def client_main(options):
     from std_msgs.msg import Float64
     from std_srvs.srv import Trigger
 
-    from cartpole_sim import node_tools
+    from cartpole_sim import contract
+    from cartpole_sim.ros_common import process
     rclpy.init(args=[])
     node = Node("latency_client")
-    executor = node_tools.make_executor()
+    executor = process.make_executor()
     executor.add_node(node)
     result = None
     try:
-        payloads = [node_tools.pack_float64(1.0), node_tools.pack_float64(-1.0)]
+        payloads = [contract.pack_float64(1.0), contract.pack_float64(-1.0)]
         echo_values = [1.0, -1.0]
 
         def check_echo(data, i):
-            if node_tools.unpack_float64(data) != echo_values[i & 1]:
+            if contract.unpack_float64(data) != echo_values[i & 1]:
                 raise RuntimeError("echo: wrong reply")
 
         sim_state = {"k": None}
@@ -178,7 +181,7 @@ def client_main(options):
 
         def check_sim(data, i):
             sec, nanosec = stamp.unpack_from(data, 4)
-            k = node_tools.tick_from_stamp(sec, nanosec)
+            k = contract.tick_from_stamp(sec, nanosec)
             if sim_state["k"] is not None and k != sim_state["k"] + 1:
                 raise RuntimeError(f"sim: tick {k} after {sim_state['k']}")
             sim_state["k"] = k

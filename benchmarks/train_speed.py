@@ -8,7 +8,7 @@ Every cell runs ``--epochs`` epochs of the library's own :class:`rl_agent.traine
 ``make_task_env(task, plants, transport, seed)``, same seed everywhere: with the same seed,
 local and ros cells run the same episodes (checked: the ``same`` column). For ros, each
 cell gets freshly started sims (``ros2 run cartpole_sim sim``) on a private ROS domain and
-a fresh rclpy node of this process with ``node_tools.make_executor()``.
+a fresh rclpy node of this process with ``process.make_executor()``.
 
 Rates: ``sampling`` = samples / time collecting and ``train`` = samples / (collect +
 update), each the median over the cell's epochs (of all ``--repeats`` rounds); ``wall`` =
@@ -54,7 +54,8 @@ def epoch_rates(rows):
         epochs.append({
             "samples": row["samples"], "episodes": row["episodes"],
             "episode_length_mean": row["episode_length_mean"], "return_mean": row["return_mean"],
-            "sample_time": round(row["sample_time"], 4), "update_time": round(row["update_time"], 4),
+            "sample_time": round(row["sample_time"], 4),
+            "update_time": round(row["update_time"], 4),
             "sampling_rate": round(common.rate(row["samples"], row["sample_time"]), 1),
             "train_rate": round(common.rate(row["samples"], busy), 1)})
     return epochs

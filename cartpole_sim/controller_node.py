@@ -11,8 +11,8 @@ import math
 
 from cartpole_sim import physics, tasks
 from cartpole_sim.controller import SwingUpBalanceController, drive_episode
-from cartpole_sim.job import run_job
-from cartpole_sim.node_tools import ParamSpec, declare_parameters
+from cartpole_sim.ros_common.params import ParamSpec, declare_parameters
+from cartpole_sim.ros_common.process import run_job
 from cartpole_sim.plant_client import make_task_env, parse_plants
 
 CARTPOLE_TASKS = tuple(t for t, spec in tasks.TASKS.items() if spec.plant == "cartpole")

@@ -6,7 +6,7 @@ Arguments are forwarded to the controller, e.g.
 """
 import sys
 
-from cartpole_sim.launch import ProcessGroup, ros2_command
+from cartpole_sim.ros_common.launch import ProcessGroup, ros2_command
 
 
 def main(argv=None):

@@ -116,7 +116,8 @@ def _coefficients(p):
 
 
 def motor_force(x_dot, voltage, p):
-    """Cart force from motor voltage, F = η_g K_g η_m K_t / (R_m r_mp) (η_m V − K_g K_m ẋ / r_mp)."""
+    """Cart force from motor voltage,
+    F = η_g K_g η_m K_t / (R_m r_mp) (η_m V − K_g K_m ẋ / r_mp)."""
     c = _coefficients(p)
     return c.force_gain * (c.eta_m * voltage - c.back_emf_gain * x_dot)
 

@@ -1,11 +1,10 @@
 """The agent's side of the plant contract (DESIGN §3): N sims or bridges reached over ROS,
-driven together in lockstep behind the plant interface of :class:`tasks.VecTaskEnv`
-(``reset(indices, start)``, ``advance(voltage, ticks)``). The task logic (action repeat,
+driven together in lockstep behind :class:`cartpole_sim.plant.VecPlant`, the interface
+:class:`tasks.VecTaskEnv` drives. The task logic (action repeat,
 rewards, end rules) stays in the task env: the same code scores local and remote plants.
 
 A plant that stops answering raises :class:`PlantTimeoutError` after ``timeout`` seconds.
 """
-import time
 from collections import deque
 
 import numpy as np
@@ -15,8 +14,14 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from cartpole_sim import node_tools
-from cartpole_sim.job import JobError
+from cartpole_sim import contract, tasks
+from cartpole_sim.ros_common.names import normalise_namespace, topic_name
+from cartpole_sim.ros_common.params import ParameterError
+from cartpole_sim.ros_common.process import JobError
+from cartpole_sim.ros_common.waiting import spin_until
+
+TRANSPORTS = ("ros", "local")      # plants over ROS, or the same number in-process
+PLANTS_DEFAULT = ["/cartpole"]
 
 
 class PlantTimeoutError(JobError):
@@ -32,7 +37,7 @@ class RemotePlants:
 
     def __init__(self, node, executor, namespaces, timeout=10.0):
         self.node, self.executor = node, executor
-        self.namespaces = [node_tools.normalise_namespace(ns) for ns in namespaces]
+        self.namespaces = [normalise_namespace(ns) for ns in namespaces]
         self.num_envs = len(self.namespaces)
         self.timeout = float(timeout)
         self.hold_steps = None
@@ -40,17 +45,17 @@ class RemotePlants:
         self._inbox = [deque() for _ in self.namespaces]     # raw CDR as received
         self._pending = [[] for _ in self.namespaces]        # decoded new states
         self._last_tick = [-1] * self.num_envs
-        self._codec = node_tools.JointStateCdr()
+        self._codec = contract.JointStateCdr()
         self._publishers = [node.create_publisher(
-            Float64, node_tools.topic_name(ns, node_tools.CMD_VOLTAGE_TOPIC),
-            node_tools.COMMAND_QOS) for ns in self.namespaces]
+            Float64, topic_name(ns, contract.CMD_VOLTAGE_TOPIC),
+            contract.COMMAND_QOS) for ns in self.namespaces]
         self._subscriptions = [node.create_subscription(
-            JointState, node_tools.topic_name(ns, node_tools.JOINT_STATES_TOPIC),
-            lambda data, inbox=inbox: inbox.append(data), node_tools.STATE_QOS,
+            JointState, topic_name(ns, contract.JOINT_STATES_TOPIC),
+            lambda data, inbox=inbox: inbox.append(data), contract.STATE_QOS,
             raw=True)                                          # raw CDR bytes, decoded lazily
             for ns, inbox in zip(self.namespaces, self._inbox)]
         self._reset_clients = [node.create_client(
-            Trigger, node_tools.topic_name(ns, node_tools.RESET_SERVICE))
+            Trigger, topic_name(ns, contract.RESET_SERVICE))
             for ns in self.namespaces]
         self._parameter_clients = None
 
@@ -58,13 +63,11 @@ class RemotePlants:
     def _spin_until(self, done, what):
         """Spin until ``done()``; PlantTimeoutError naming ``what`` (a string, or a
         callable giving one at that moment) after ``timeout`` seconds."""
-        deadline = time.monotonic() + self.timeout
-        while not done():
-            if time.monotonic() > deadline:
-                what = what() if callable(what) else what
-                raise PlantTimeoutError(f"{what}: no answer within {self.timeout:g} s "
-                                        "(is the sim or bridge running, in this ROS_DOMAIN_ID?)")
-            self.executor.spin_once(timeout_sec=0.05)
+        def timed_out():
+            return PlantTimeoutError(
+                f"{what() if callable(what) else what}: no answer within {self.timeout:g} s "
+                "(is the sim or bridge running, in this ROS_DOMAIN_ID?)")
+        spin_until(self.executor, done, self.timeout, timed_out)
 
     def _silent(self, indices, expected):
         """'plant /a, /b' of the plants in ``indices`` whose inbox holds < ``expected``."""
@@ -125,7 +128,7 @@ class RemotePlants:
                                    f"{result.reason}")
         self.hold_steps = int(hold_steps)
 
-    # -- the plant interface of tasks.VecTaskEnv ------------------------------------------
+    # -- cartpole_sim.plant.VecPlant --------------------------------------------------------
     def reset(self, indices, start=None):
         """Reset plants ``indices``; returns their initial states (len, 4). ``start`` is
         the plants' own ``initial_state`` (set by :meth:`configure`). States older than
@@ -139,7 +142,7 @@ class RemotePlants:
             response = future.result()
             if not response.success:
                 raise JobError(f"plant {self.namespaces[i]} failed to reset: {response.message}")
-            self._last_tick[i] = node_tools.reset_tick(response.message) - 1
+            self._last_tick[i] = contract.reset_tick(response.message) - 1
         self._spin_until(lambda: all(self._collect(i, 1) for i in indices),
                          lambda: f"{self._silent(indices, 1)} (initial state after reset)")
         for i in indices:
@@ -166,7 +169,7 @@ class RemotePlants:
         commanded = np.flatnonzero(np.ones(self.num_envs, bool) if active is None else active)
         voltage = np.broadcast_to(voltage, self.num_envs)
         for i in commanded:
-            self._publishers[i].publish(node_tools.pack_float64(float(voltage[i])))
+            self._publishers[i].publish(contract.pack_float64(float(voltage[i])))
         self._spin_until(lambda: all(self._collect(i, ticks) for i in commanded),
                          lambda: f"{self._silent(commanded, ticks)} (states after a command)")
         trajectory = np.repeat(self.state[None], ticks + 1, axis=0)
@@ -175,6 +178,13 @@ class RemotePlants:
             del self._pending[i][:ticks]
         self.state = trajectory[-1].copy()
         return trajectory
+
+    def random_state(self):
+        """None: the plants' generators live in their processes (reseeded by configure)."""
+        return None
+
+    def set_random_state(self, states):
+        """Nothing to restore here: a resumed run reseeds remote plants instead."""
 
     def destroy(self):
         for entity in self._publishers:
@@ -190,13 +200,29 @@ def parse_plants(value):
     names = value.split(",") if isinstance(value, str) else list(value)
     names = [n.strip() for n in names if n.strip()]
     if not names:
-        raise node_tools.ParameterError("parameter 'plants' needs at least one namespace, "
-                                        "e.g. -p plants:=\"[/cartpole_0, /cartpole_1]\"")
+        raise ParameterError("parameter 'plants' needs at least one namespace, "
+                             "e.g. -p plants:=\"[/cartpole_0, /cartpole_1]\"")
     try:
-        return [node_tools.normalise_namespace(n) for n in names]
+        return [normalise_namespace(n) for n in names]
     except ValueError as error:
-        raise node_tools.ParameterError(f"invalid value for parameter 'plants': {error}") \
+        raise ParameterError(f"invalid value for parameter 'plants': {error}") \
             from None
+
+
+def declare_plants(node):
+    """The ``plants`` parameter of an agent node: a string array or a comma-separated
+    string of namespaces (default ``[/cartpole]``)."""
+    from rcl_interfaces.msg import ParameterDescriptor
+    value = node.declare_parameter("plants", PLANTS_DEFAULT,
+                                   ParameterDescriptor(dynamic_typing=True)).value
+    return parse_plants(value)
+
+
+def check_transport(task_id, transport):
+    """ParameterError when ``task_id`` cannot run over ``transport`` (the pendulum has no
+    plant node)."""
+    if transport == "ros" and tasks.get_task(task_id).plant != "cartpole":
+        raise ParameterError(f"task {task_id} has no plant over ROS; use -p transport:=local")
 
 
 def make_task_env(task_id, plants, transport, seed, node=None, executor=None,
@@ -204,13 +230,10 @@ def make_task_env(task_id, plants, transport, seed, node=None, executor=None,
     """The task env over ``plants`` (namespaces): in-process when ``transport`` is
     ``local`` (one env per plant name, same episodes for the same seed), else the plants
     over ROS, connected and configured for the task (start, action repeat, seeds)."""
-    from cartpole_sim import tasks
+    check_transport(task_id, transport)
     spec = tasks.get_task(task_id)
     if transport == "local":
         return tasks.VecTaskEnv(task_id, len(plants), seed=seed, model=model)
-    if spec.plant != "cartpole":
-        raise node_tools.ParameterError(f"task {task_id} has no plant over ROS; use "
-                                        "-p transport:=local")
     remote = RemotePlants(node, executor, plants, timeout).connect()
     remote.configure(spec.start, spec.action_repeat, seed)
     return tasks.VecTaskEnv(task_id, len(plants), plant=remote)

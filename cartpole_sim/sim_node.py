@@ -24,7 +24,7 @@ Behaviour (decisions beyond DESIGN §3):
   generator (the next reset is the new seed's first episode).
 - lockstep: each command advances ``hold_steps`` ticks holding its voltage and the state
   after every tick is published (``hold_steps`` states per command, in order).
-  QoS (node_tools): both topics reliable keep-last 1000; states also transient-local (a
+  QoS (cartpole_sim.contract): both topics reliable keep-last 1000; states also transient-local (a
   reader matching late still gets the states it missed, up to 1000). ``hold_steps`` is at
   most that depth, so one command's burst is never overwritten before it is acknowledged.
 - realtime: a 500 Hz wall-clock loop, zero-order hold of the last valid command (0 V at
@@ -36,23 +36,28 @@ Behaviour (decisions beyond DESIGN §3):
 - A publisher of another message type on cmd_voltage cannot reach this subscriber: the
   graph is checked once a second and such a publisher is named in a warning, once.
 
-The stepping logic is the ROS-free :class:`SimPlant` (the interface hw_bridge mirrors);
-:class:`SimNode` is the thin ROS adapter. The hot path (command in, states out) uses raw
-CDR bytes in both directions: no Python message objects, no logging.
+The stepping logic is the ROS-free :class:`cartpole_sim.plant.SimPlant` (the interface
+hw_bridge mirrors); :class:`SimNode` is the thin ROS adapter. The hot path (command in,
+states out) uses raw CDR bytes in both directions: no Python message objects, no logging.
 """
 import math
 import struct
 import sys
 import time
 
-import numpy as np
 from rclpy.node import Node
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 from sensor_msgs.msg import JointState
 
-from cartpole_sim import node_tools, physics
-from cartpole_sim.node_tools import ParamSpec, unpack_float64
+from cartpole_sim import contract, physics
+from cartpole_sim.contract import unpack_float64
+from cartpole_sim.plant import SimPlant
+from cartpole_sim.ros_common.names import normalise_namespace, topic_name
+from cartpole_sim.ros_common.params import (ParameterError, ParamSpec, add_parameter_validation,
+                                            declare_parameters, parameter_help,
+                                            unknown_parameter_overrides)
+from cartpole_sim.ros_common.process import run_node
 
 MODES = ("lockstep", "realtime")
 REALTIME_MAX_CATCH_UP = 50        # ticks a late realtime timer call may run at once
@@ -63,7 +68,7 @@ PARAMETERS = (
     ParamSpec("mode", "lockstep", str, choices=MODES, read_only=True,
               description="lockstep: each command advances hold_steps ticks; "
                           "realtime: 500 Hz wall clock, zero-order hold"),
-    ParamSpec("hold_steps", 1, int, minimum=1, maximum=node_tools.STATE_QOS_DEPTH,
+    ParamSpec("hold_steps", 1, int, minimum=1, maximum=contract.STATE_QOS_DEPTH,
               description="lockstep: physics ticks (and published states) per command"),
     ParamSpec("initial_state", "hanging", str, choices=physics.STARTS,
               description="start distribution of a reset (V19)"),
@@ -76,51 +81,6 @@ PARAMETERS = (
     ParamSpec("pole", "short", str, choices=physics.POLES, read_only=True,
               description="pole length"),
 )
-
-
-class SimPlant:
-    """The simulated plant without ROS: state, plant time, voltage handling, resets.
-
-    ``ticks`` is the plant-time tick count k (the stamp of :attr:`state` is k·dt).
-    :meth:`command` sanitises a voltage: non-finite -> 0 V (``refused`` counts them),
-    otherwise clamped to ±max_voltage. :meth:`step` runs one tick holding a voltage."""
-
-    def __init__(self, model="quanser_v19", pole="short", initial_state="hanging", seed=0,
-                 max_voltage=5.0):
-        self.params = physics.cartpole_params(model, pole)
-        self.start = physics.check_choice("initial_state", initial_state, physics.STARTS)
-        self.max_voltage = float(max_voltage)
-        self.reseed(seed)
-        theta = 0.0 if self.start == "hanging" else physics.wrap_angle(math.pi)
-        self.state = (0.0, theta, 0.0, 0.0)
-        self.ticks = 0
-        self.episode = 0
-        self.refused = 0
-
-    def reseed(self, seed):
-        self.rng = np.random.default_rng(int(seed))
-
-    def reset(self):
-        """New episode: one draw from the generator and V19's hidden zero-voltage tick
-        (``physics.reset_state``), which counts as a tick. Returns the first state."""
-        self.state = physics.reset_state(self.rng, self.start, self.params)
-        self.ticks += 1
-        self.episode += 1
-        return self.state
-
-    def command(self, voltage):
-        """The voltage to apply for a commanded one (clamped; 0 V for NaN/inf)."""
-        if not math.isfinite(voltage):
-            self.refused += 1
-            return 0.0
-        limit = self.max_voltage
-        return limit if voltage > limit else -limit if voltage < -limit else voltage
-
-    def step(self, voltage):
-        """One physics tick holding ``voltage`` (already sanitised); the new state."""
-        self.state = state = physics.cartpole_tick(*self.state, voltage, self.params)
-        self.ticks += 1
-        return state
 
 
 class SimNode(Node):
@@ -137,15 +97,15 @@ class SimNode(Node):
     def _setup(self):
         namespace_spec = ParamSpec("namespace", self.get_namespace(), str, read_only=True,
                                    description="topic prefix of joint_states, cmd_voltage, reset")
-        values = node_tools.declare_parameters(self, PARAMETERS)
-        raw_namespace = node_tools.declare_parameters(self, [namespace_spec])["namespace"]
+        values = declare_parameters(self, PARAMETERS)
+        raw_namespace = declare_parameters(self, [namespace_spec])["namespace"]
         try:
-            self.plant_namespace = node_tools.normalise_namespace(raw_namespace)
+            self.plant_namespace = normalise_namespace(raw_namespace)
         except ValueError as rule:
-            raise node_tools.ParameterError(
+            raise ParameterError(
                 f"invalid value {raw_namespace!r} for parameter 'namespace'; "
                 f"valid values: {rule}") from None
-        for name in node_tools.unknown_parameter_overrides(self, PARAMETERS + (namespace_spec,)):
+        for name in unknown_parameter_overrides(self, PARAMETERS + (namespace_spec,)):
             self.get_logger().warning(
                 f"unknown parameter '{name}' ignored; known: "
                 f"{', '.join(s.name for s in PARAMETERS + (namespace_spec,))}")
@@ -158,20 +118,19 @@ class SimNode(Node):
         self._pending_first_states = []   # (k, state) published after a reset's response
         self._bad_publishers = set()
         self._last_warning = {}
-        self._cdr = node_tools.JointStateCdr()
-        self._pack = self._cdr.pack
+        self._pack = contract.JointStateCdr().pack
 
         ns = self.plant_namespace
-        self.state_topic = node_tools.topic_name(ns, node_tools.JOINT_STATES_TOPIC)
-        self.command_topic = node_tools.topic_name(ns, node_tools.CMD_VOLTAGE_TOPIC)
-        self.reset_service = node_tools.topic_name(ns, node_tools.RESET_SERVICE)
+        self.state_topic = topic_name(ns, contract.JOINT_STATES_TOPIC)
+        self.command_topic = topic_name(ns, contract.CMD_VOLTAGE_TOPIC)
+        self.reset_service = topic_name(ns, contract.RESET_SERVICE)
         self._state_pub = self.create_publisher(JointState, self.state_topic,
-                                                node_tools.STATE_QOS)
+                                                contract.STATE_QOS)
         self._publish = self._state_pub.publish
         on_command = self._on_command_lockstep if self.mode == "lockstep" else \
             self._on_command_realtime
         self.create_subscription(Float64, self.command_topic, on_command,
-                                 node_tools.COMMAND_QOS, raw=True)
+                                 contract.COMMAND_QOS, raw=True)
         self.create_service(Trigger, self.reset_service, self._on_reset)
         # A cancelled zero-period timer, restarted by a reset: its callback runs after the
         # reset's service callback has returned and the executor has sent the response.
@@ -183,7 +142,7 @@ class SimNode(Node):
             self._wall_start = time.monotonic()
             self._wall_ticks = 0
             self.create_timer(physics.DT, self._on_realtime_timer)
-        node_tools.add_parameter_validation(self, PARAMETERS, self._apply_parameters)
+        add_parameter_validation(self, PARAMETERS, self._apply_parameters)
         self.get_logger().info(
             f"ready: mode={self.mode} model={values['model']} pole={values['pole']} "
             f"initial_state={values['initial_state']} seed={values['seed']} "
@@ -200,22 +159,14 @@ class SimNode(Node):
             voltage = unpack_float64(data)
         except (struct.error, IndexError):
             voltage = self._malformed(data)
-        plant = self.plant
-        limit = plant.max_voltage
-        if -limit <= voltage <= limit:          # False for NaN
-            applied = voltage
-        else:
-            applied = plant.command(voltage)
-            if not math.isfinite(voltage):
-                self._warn_refused(voltage)
-        tick, params, pack, publish = physics.cartpole_tick, plant.params, self._pack, \
-            self._publish
-        state, k = plant.state, plant.ticks
-        for _ in range(self.hold_steps):
-            state = tick(*state, applied, params)
-            k += 1
-            publish(pack(k, *state, applied))
-        plant.state, plant.ticks = state, k
+        applied = self.plant.command(voltage)
+        if applied != voltage and not math.isfinite(voltage):
+            self._warn_refused(voltage)
+        self.plant.hold(applied, self.hold_steps, self._emit)
+
+    def _emit(self, k, x, theta, x_dot, theta_dot, voltage):
+        """Publish the state of tick k (SimPlant.hold calls it after every tick)."""
+        self._publish(self._pack(k, x, theta, x_dot, theta_dot, voltage))
 
     def _on_command_realtime(self, data):
         try:
@@ -241,11 +192,7 @@ class SimNode(Node):
             self._wall_ticks += due - 1
             due = 1
         self._wall_ticks += due
-        plant, applied = self.plant, self._voltage
-        pack, publish, step = self._cdr.pack, self._publish, plant.step
-        for _ in range(due):
-            x, theta, x_dot, theta_dot = step(applied)
-            publish(pack(plant.ticks, x, theta, x_dot, theta_dot, applied))
+        self.plant.hold(self._voltage, due, self._emit)
 
     def _malformed(self, data):
         """A Float64 sample too short to hold a double (a broken DDS writer): 0 V."""
@@ -280,8 +227,8 @@ class SimNode(Node):
     def _flush_first_states(self):
         self._first_state_timer.cancel()
         pending, self._pending_first_states = self._pending_first_states, []
-        for k, (x, theta, x_dot, theta_dot) in pending:
-            self._publish(self._cdr.pack(k, x, theta, x_dot, theta_dot, 0.0))
+        for k, state in pending:
+            self._emit(k, *state, 0.0)
 
     # -- parameters and graph ---------------------------------------------------------------
     def _apply_parameters(self, changes):
@@ -300,7 +247,7 @@ class SimNode(Node):
 
     def _check_command_publishers(self):
         for info in self.get_publishers_info_by_topic(self.command_topic):
-            if info.topic_type == node_tools.CMD_VOLTAGE_TYPE:
+            if info.topic_type == contract.CMD_VOLTAGE_TYPE:
                 continue
             gid = bytes(info.endpoint_gid)
             if gid in self._bad_publishers:
@@ -310,7 +257,7 @@ class SimNode(Node):
                 else "an unnamed node"
             self.get_logger().warning(
                 f"publisher of {info.topic_type} on {self.command_topic} (node {who}) is "
-                f"ignored: commands must be {node_tools.CMD_VOLTAGE_TYPE} (volts)")
+                f"ignored: commands must be {contract.CMD_VOLTAGE_TYPE} (volts)")
 
 
 USAGE = f"""usage: ros2 run cartpole_sim sim [--ros-args [-p NAME:=VALUE]... [-r __ns:=/cartpole_0]]
@@ -318,13 +265,13 @@ USAGE = f"""usage: ros2 run cartpole_sim sim [--ros-args [-p NAME:=VALUE]... [-r
 The simulated Quanser cart-pole plant (DESIGN §3): publishes <ns>/joint_states, subscribes
 <ns>/cmd_voltage (std_msgs/Float64, volts), serves <ns>/reset (std_srvs/Trigger).
 parameters:
-{node_tools.parameter_help(PARAMETERS)}
+{parameter_help(PARAMETERS)}
   namespace      an absolute ROS namespace (default: the node's, /cartpole; read-only)
                  topic prefix of joint_states, cmd_voltage, reset"""
 
 
 def main(args=None):
-    return node_tools.run_node(SimNode, program="sim", args=args, usage=USAGE)
+    return run_node(SimNode, program="sim", args=args, usage=USAGE)
 
 
 if __name__ == "__main__":

@@ -13,10 +13,12 @@ so in-process and over-ROS runs see the same episodes.
 """
 import math
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 
 from cartpole_sim import physics
+from cartpole_sim.plant import LocalCartpolePlant, VecPlant
 
 HORIZON_TICKS = 10_000     # V19's episode length in physics ticks
 ACTION_REPEAT = 5          # thesis §5.2: each action is held for five ticks
@@ -29,7 +31,6 @@ POLE_SPEED_LIMIT = 25.0    # rad/s
 NICE_LAMBDA_THETA_DOT = 0.1   # eq. 5.4
 NICE_LAMBDA_ACTION = 0.001    # eq. 5.4
 DENSE_MAX = 2.0            # max of 1 − cos θ per tick
-SCALAR_PATH_MAX_ENVS = 8   # up to this many in-process plants step on Python floats
 
 
 def distance_from_upright(theta):
@@ -139,43 +140,6 @@ def cartpole_end(x, theta, theta_dot, fall_ends_episode):
     return end
 
 
-class LocalCartpolePlant(physics.CartpoleBatch):
-    """N in-process cart-poles behind the plant interface the task env drives (a remote
-    plant over ROS offers the same two calls): ``reset(indices, start)`` and
-    ``advance(voltage, ticks)``. Plant i draws its starts from its own generator ``seed + i``."""
-
-    def __init__(self, num_envs, seed=0, params=None):
-        super().__init__(num_envs, params)
-        self.rngs = [np.random.default_rng(seed + i) for i in range(num_envs)]
-
-    def reset(self, indices, start):
-        """New episodes for plants ``indices``; returns their (len, 4) initial states."""
-        for i in indices:
-            self.set_state(physics.reset_state(self.rngs[i], start, self.params), i)
-        return self.state[list(indices)]
-
-    def advance(self, voltage, ticks, active=None):
-        """Hold ``voltage`` (N,) for ``ticks`` ticks; returns the (ticks + 1, N, 4)
-        trajectory: the state before the first tick, then the state after every tick.
-        In-process plants all tick whatever ``active`` says (cheaper than masking). Few
-        plants take the Python-float path (bit-identical, much faster at small N)."""
-        trajectory = np.empty((ticks + 1, self.num_envs, 4))
-        trajectory[0] = self.state
-        if self.num_envs <= SCALAR_PATH_MAX_ENVS:
-            voltage = np.broadcast_to(voltage, self.num_envs).tolist()
-            for i, state in enumerate(trajectory[0].tolist()):
-                for k in range(1, ticks + 1):
-                    state = physics.cartpole_tick(*state, voltage[i], self.params)
-                    trajectory[k, i] = state
-            self.set_state(trajectory[-1])
-            return trajectory
-        for k in range(1, ticks + 1):
-            self.tick(voltage)
-            trajectory[k, :, 0], trajectory[k, :, 1] = self.x, self.theta
-            trajectory[k, :, 2], trajectory[k, :, 3] = self.x_dot, self.theta_dot
-        return trajectory
-
-
 class VecTaskEnv:
     """N independent episodes of one task, stepped together. No auto-reset: after an env
     reports ``terminated`` or ``truncated``, call :meth:`reset` with a mask for it.
@@ -185,12 +149,13 @@ class VecTaskEnv:
     figures 7.6 and C.2) and ``ticks`` (physics ticks that count this step per env: an
     episode that ends within an action repeat ends at that tick).
 
-    Cart-pole tasks drive a ``plant`` (default :class:`LocalCartpolePlant`; any object with
-    its ``reset``/``advance``/``params`` works, e.g. sims reached over ROS).
+    Cart-pole tasks drive a :class:`~cartpole_sim.plant.VecPlant` ``plant`` (default
+    in-process :class:`~cartpole_sim.plant.LocalCartpolePlant` s; sims or bridges reached
+    over ROS are ``cartpole_sim.plant_client.RemotePlants``).
     """
 
     def __init__(self, task_id, num_envs=1, seed=0, model="quanser_v19", max_action=None,
-                 plant=None):
+                 plant: Optional[VecPlant] = None):
         self.spec = get_task(task_id)
         self.num_envs = int(num_envs)
         self.max_action = float(self.spec.max_action if max_action is None else max_action)
@@ -218,14 +183,17 @@ class VecTaskEnv:
         return self.observation()
 
     def random_state(self):
-        """States of the in-process start generators (for checkpoints); None for remote
-        plants, whose generators live in their own processes."""
-        rngs = self.rngs if self.spec.plant == "pendulum" else getattr(self.plant, "rngs", None)
-        return None if rngs is None else [rng.bit_generator.state for rng in rngs]
+        """States of the start generators (for checkpoints); None for remote plants,
+        whose generators live in their own processes."""
+        if self.spec.plant == "cartpole":
+            return self.plant.random_state()
+        return [rng.bit_generator.state for rng in self.rngs]
 
     def set_random_state(self, states):
-        rngs = self.rngs if self.spec.plant == "pendulum" else self.plant.rngs
-        for rng, state in zip(rngs, states):
+        if self.spec.plant == "cartpole":
+            self.plant.set_random_state(states)
+            return
+        for rng, state in zip(self.rngs, states):
             rng.bit_generator.state = state
 
     def observation(self):

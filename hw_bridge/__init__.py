@@ -1,1 +1,1 @@
-"""hw_bridge (quanser-im)."""
+"""hw_bridge: the real Quanser cart-pole behind the plant contract (DESIGN §9)."""

@@ -18,7 +18,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from intrinsic_reward.nets import FusedAdam, gaussian_log_prob, mlp, standardised_log_prob
+from intrinsic_reward.nets import gaussian_log_prob, mlp, standardised_log_prob
+from intrinsic_reward.optim import FusedAdam
 
 METHODS = ("prediction_error", "surprisal")
 DEFAULTS = {"hidden": (32, 32), "activation": "ReLU", "lr": 1e-3, "model_epochs": 1,

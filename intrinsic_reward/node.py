@@ -12,13 +12,14 @@ machine). A malformed batch (wrong width, NaN, another method than this node's) 
 answered with an error the agent reports, and logged; the node keeps running.
 """
 import torch
+from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
-from cartpole_sim import node_tools
-from cartpole_sim.node_tools import ParamSpec, declare_parameters
+from cartpole_sim.ros_common.names import normalise_namespace, topic_name
+from cartpole_sim.ros_common.params import ParameterError, ParamSpec, declare_parameters
+from cartpole_sim.ros_common.process import run_node
 from intrinsic_reward import protocol
 from intrinsic_reward.methods import METHODS, IntrinsicRewarder
-from rclpy.node import Node
 
 PARAMETERS = (
     ParamSpec("method", "prediction_error", str, choices=METHODS, read_only=True),
@@ -26,25 +27,26 @@ PARAMETERS = (
     ParamSpec("agent", "/train", str, read_only=True, description="the agent's namespace"),
     ParamSpec("threads", 1, int, minimum=1, read_only=True, description="torch threads"),
 )
-QUEUE_DEPTH = 100
 
 
 class IntrinsicRewardNode(Node):
     def __init__(self):
         super().__init__("intrinsic_reward")
         self.params = declare_parameters(self, PARAMETERS)
-        torch.set_num_threads(self.params["threads"])
         try:
-            agent = node_tools.normalise_namespace(self.params["agent"])
+            agent = normalise_namespace(self.params["agent"])
         except ValueError as error:
-            raise node_tools.ParameterError(f"invalid value for parameter 'agent': {error}") \
+            raise ParameterError(f"invalid value for parameter 'agent': {error}") \
                 from None
+        torch.set_num_threads(self.params["threads"])
         self.rewarder = None
         self.rewarder_key = None
         self.publisher = self.create_publisher(
-            Float64MultiArray, node_tools.topic_name(agent, "rewards"), QUEUE_DEPTH)
-        self.create_subscription(Float64MultiArray, node_tools.topic_name(agent, "transitions"),
-                                 self.on_transitions, QUEUE_DEPTH)
+            Float64MultiArray, topic_name(agent, protocol.REWARDS_TOPIC),
+            protocol.QUEUE_DEPTH)
+        self.create_subscription(
+            Float64MultiArray, topic_name(agent, protocol.TRANSITIONS_TOPIC),
+            self.on_transitions, protocol.QUEUE_DEPTH)
         self.get_logger().info(f"ready: method={self.params['method']} agent={agent}")
 
     def on_transitions(self, msg):
@@ -70,4 +72,4 @@ class IntrinsicRewardNode(Node):
 
 
 def main(args=None):
-    return node_tools.run_node(IntrinsicRewardNode, "intrinsic_reward", args)
+    return run_node(IntrinsicRewardNode, "intrinsic_reward", args)

@@ -18,6 +18,9 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from intrinsic_reward.methods import METHODS
 
+TRANSITIONS_TOPIC = "transitions"     # <agent>/transitions, agent → IM node
+REWARDS_TOPIC = "rewards"             # <agent>/rewards, IM node → agent
+QUEUE_DEPTH = 100                     # keep-last depth of both, on both sides
 TRANSITIONS_HEADER = ("batch_id", "method", "obs_size", "act_size", "scale", "seed",
                       "normalise")
 REWARD_COLUMNS = ("r_ex", "r_im", "r_aug")

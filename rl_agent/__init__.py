@@ -1,2 +1,2 @@
-"""rl_agent: DQN, DDPG, TRPO, PPO, the train / run nodes and the tools around them."""
-import cartpole_sim  # noqa: F401  (puts the venv prefix on AMENT_PREFIX_PATH)
+"""rl_agent: the agent. DQN, DDPG, TRPO, PPO (``algorithms``), the train / run nodes,
+recording (``recording``) and analysis (``analysis``)."""

@@ -12,12 +12,13 @@ from dataclasses import dataclass
 
 import yaml
 
-ALGORITHMS = ("trpo", "ppo", "dqn", "ddpg")
-ACTIVATIONS = ("ReLU", "Tanh", "Hardtanh", "LeakyReLU", "ELU", "Sigmoid")
+from intrinsic_reward.nets import ACTIVATIONS
+from rl_agent.algorithms.registry import ALGORITHM_CLASSES, OFF_POLICY, ON_POLICY
+
+ALGORITHMS = tuple(ALGORITHM_CLASSES)
+ACTIVATION_NAMES = tuple(ACTIVATIONS)
 OPTIMIZERS = ("Adam",)
 CRITERIA = ("MSE", "clipped")
-ON_POLICY = ("trpo", "ppo")
-OFF_POLICY = ("dqn", "ddpg")
 
 
 class ConfigError(ValueError):
@@ -48,8 +49,8 @@ SCHEMA = {
     "episodes_per_update": Key("int", 8, ON_POLICY, "whole episodes collected per epoch"),
     "actor_shape": Key("ints", [64, 64], ON_POLICY, "hidden layer sizes of the policy"),
     "critic_shape": Key("ints", [64, 64], ON_POLICY, "hidden layer sizes of the value function"),
-    "activation_actor": Key("str", "ReLU", ON_POLICY, "policy hidden activation", ACTIVATIONS),
-    "activation_critic": Key("str", "ReLU", ON_POLICY, "value hidden activation", ACTIVATIONS),
+    "activation_actor": Key("str", "ReLU", ON_POLICY, "policy hidden activation", ACTIVATION_NAMES),
+    "activation_critic": Key("str", "ReLU", ON_POLICY, "value hidden activation", ACTIVATION_NAMES),
     "l_rate_critic": Key("float", 1e-3, ("trpo", "ppo", "ddpg"), "critic / value learning rate"),
     "train_v_iters": Key("int", 80, ON_POLICY, "value-function gradient steps per epoch"),
     "lambda_": Key("float", 0.97, ON_POLICY, "GAE λ (eq. 3.17)"),
@@ -73,7 +74,7 @@ SCHEMA = {
     "steps_between_updates": Key("int", 10, OFF_POLICY, "environment steps per update"),
     "steps_between_frozen_network_updates": Key("int", 5000, OFF_POLICY,
                                                 "steps between hard target-network copies"),
-    "activation": Key("str", "Hardtanh", OFF_POLICY, "hidden activation", ACTIVATIONS),
+    "activation": Key("str", "Hardtanh", OFF_POLICY, "hidden activation", ACTIVATION_NAMES),
     "hidden_shape": Key("ints", [64, 64], OFF_POLICY, "hidden layer sizes"),
     "epsilon": Key("float", 0.1, ("dqn",), "ε of ε-greedy exploration"),
     "epsilon_decay": Key("float", 1.0, ("dqn",), "ε multiplied by this after every episode"),
@@ -85,7 +86,8 @@ SCHEMA = {
     "double_dqn": Key("bool", False, ("dqn",), "Double-DQN targets"),
     "target_network_update_factor": Key("float", 0.001, ("ddpg",), "soft update τ (eq. 3.10)"),
     "ou_theta": Key("float", 0.15, ("ddpg",), "Ornstein–Uhlenbeck mean reversion θ"),
-    "ou_sigma": Key("float", 0.2, ("ddpg",), "Ornstein–Uhlenbeck σ, a fraction of half the action range"),
+    "ou_sigma": Key("float", 0.2, ("ddpg",),
+                    "Ornstein–Uhlenbeck σ, a fraction of half the action range"),
 }
 
 

@@ -1,18 +1,40 @@
 """The agent's side of intrinsic motivation (thesis chapter 4, DESIGN §6), no ROS.
 
-An intrinsic source turns a batch of transitions into ``(r_im, r_aug, scale)`` with
-R_aug = R_ex + C·R_im (eq. 4.1), C = ``scale``·``decay``^epoch (§4.1). On-policy agents ask
-once per rollout, off-policy agents once per algorithm update (thesis option 1, §4.3).
-:class:`LocalIntrinsic` computes in-process; ``rl_agent.intrinsic_ros.RosIntrinsic`` asks
-the IM node and gets the same numbers for the same seed.
+An :class:`IntrinsicSource` turns a batch of transitions into ``(r_im, r_aug, scale)``
+with R_aug = R_ex + C·R_im (eq. 4.1), C = ``scale``·``decay``^epoch (§4.1). On-policy
+agents ask once per rollout, off-policy agents once per algorithm update (thesis option 1,
+§4.3). :class:`LocalIntrinsic` computes in-process; ``rl_agent.intrinsic_ros.RosIntrinsic``
+asks the IM node and gets the same numbers for the same seed.
 """
-from intrinsic_reward.methods import IntrinsicRewarder, scale_at
+from typing import Protocol, Tuple
 
-INTRINSIC_CHOICES = ("none", "prediction_error", "surprisal")
+import numpy as np
+
+from intrinsic_reward.methods import METHODS, IntrinsicRewarder, scale_at
+
+INTRINSIC_CHOICES = ("none",) + METHODS
 
 
-class IntrinsicSource:
-    """Shared part: the method, C and its decay, the current epoch."""
+class IntrinsicSource(Protocol):
+    """What an agent asks of its source of intrinsic rewards."""
+
+    method: str
+
+    def set_epoch(self, epoch: int) -> None:
+        """The epoch C is decayed to."""
+
+    def augment(self, obs, actions, next_obs, r_ex) -> Tuple[np.ndarray, np.ndarray, float]:
+        """(r_im, r_aug, C) for one batch of transitions."""
+
+    def state_dict(self) -> dict:
+        """The source's learnt state for a checkpoint ({} when it lives elsewhere)."""
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` returned."""
+
+
+class ScheduledSource:
+    """The part every source shares: the method, C and its decay, the current epoch."""
 
     def __init__(self, method, obs_size, act_size, seed=0, scale=0.5, decay=1.0,
                  normalise=False):
@@ -28,18 +50,10 @@ class IntrinsicSource:
     def scale(self):
         return scale_at(self.base_scale, self.decay, self.epoch)
 
-    def augment(self, obs, actions, next_obs, r_ex):
-        """(r_im, r_aug, C) for one batch."""
-        raise NotImplementedError
 
-    def state_dict(self):
-        return {}
+class LocalIntrinsic(ScheduledSource):
+    """R_im computed in this process."""
 
-    def load_state_dict(self, state):
-        pass
-
-
-class LocalIntrinsic(IntrinsicSource):
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self.rewarder = IntrinsicRewarder(self.method, self.obs_size, self.act_size,

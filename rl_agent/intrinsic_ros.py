@@ -1,41 +1,45 @@
 """Intrinsic rewards from the IM node over ROS (``<agent>/transitions`` → ``<agent>/rewards``,
 layout in intrinsic_reward.protocol). A node that stays silent for ``timeout`` seconds or
 refuses a batch stops the run with a clear error."""
-import time
 from collections import deque
 
 from std_msgs.msg import Float64MultiArray
 
-from cartpole_sim import node_tools
-from cartpole_sim.job import JobError
+from cartpole_sim.ros_common.names import topic_name
+from cartpole_sim.ros_common.process import JobError
+from cartpole_sim.ros_common.waiting import spin_until
 from intrinsic_reward import protocol
-from intrinsic_reward.node import QUEUE_DEPTH
-from rl_agent.intrinsic import IntrinsicSource
+from rl_agent.intrinsic import ScheduledSource
 
 
-class RosIntrinsic(IntrinsicSource):
+class RosIntrinsic(ScheduledSource):
+    """R_im from the IM node (an :class:`rl_agent.intrinsic.IntrinsicSource`); its model
+    lives in the node, so the checkpoint holds none of it."""
+
     def __init__(self, node, executor, *args, timeout=10.0, **kwargs):
         super().__init__(*args, **kwargs)
         self.node, self.executor, self.timeout = node, executor, float(timeout)
         namespace = node.get_fully_qualified_name()
-        self.transitions_topic = node_tools.topic_name(namespace, "transitions")
-        self.rewards_topic = node_tools.topic_name(namespace, "rewards")
+        self.transitions_topic = topic_name(namespace, protocol.TRANSITIONS_TOPIC)
+        self.rewards_topic = topic_name(namespace, protocol.REWARDS_TOPIC)
         self.publisher = node.create_publisher(Float64MultiArray, self.transitions_topic,
-                                               QUEUE_DEPTH)
+                                               protocol.QUEUE_DEPTH)
         self.inbox = deque()
         self.subscription = node.create_subscription(Float64MultiArray, self.rewards_topic,
                                                      lambda msg: self.inbox.append(msg),
-                                                     QUEUE_DEPTH)
+                                                     protocol.QUEUE_DEPTH)
         self.batch_id = 0
 
     def _spin_until(self, done, what):
-        deadline = time.monotonic() + self.timeout
-        while not done():
-            if time.monotonic() > deadline:
-                raise JobError(f"intrinsic reward node: {what}: no answer within "
-                               f"{self.timeout:g} s (is 'ros2 run intrinsic_reward node "
-                               f"--ros-args -p method:={self.method}' running?)")
-            self.executor.spin_once(timeout_sec=0.05)
+        spin_until(self.executor, done, self.timeout, lambda: JobError(
+            f"intrinsic reward node: {what}: no answer within {self.timeout:g} s (is "
+            f"'ros2 run intrinsic_reward node --ros-args -p method:={self.method}' running?)"))
+
+    def state_dict(self):
+        return {}
+
+    def load_state_dict(self, state):
+        """Nothing to restore: the node's model restarts with the run (batch 0)."""
 
     def connect(self):
         self._spin_until(lambda: self.publisher.get_subscription_count() > 0

@@ -1,5 +1,5 @@
 """Run conventions without torch (the recorder and the system command import them):
-the metric field names and the default run directory."""
+the metric field names, an epoch's row, and the default run directory."""
 import os
 
 
@@ -8,7 +8,7 @@ def default_run_dir(algo, task, seed):
     return os.path.join("runs", f"{algo}-{task}-seed{seed}")
 
 
-# Per-epoch figures, in this order in metrics.jsonl and on the <agent>/metrics/epoch topic.
+# Per-epoch statistics, in this order in metrics.jsonl and on the <agent>/metrics/epoch topic.
 EPOCH_FIELDS = (
     "epoch",                 # 1-based training iteration
     "episodes",              # episodes finished this epoch
@@ -24,3 +24,13 @@ EPOCH_FIELDS = (
     "intrinsic_time",        # s spent computing intrinsic rewards
     "wall_time",             # s since the run started (summed over resumed sessions)
 )
+
+
+def epoch_row(**values):
+    """One epoch's metrics row {field: value} in :data:`EPOCH_FIELDS` order, from the
+    values by name; ValueError naming any field missing or unknown."""
+    missing = [name for name in EPOCH_FIELDS if name not in values]
+    unknown = sorted(set(values) - set(EPOCH_FIELDS))
+    if missing or unknown:
+        raise ValueError(f"epoch row: missing fields {missing}, unknown fields {unknown}")
+    return {name: values[name] for name in EPOCH_FIELDS}

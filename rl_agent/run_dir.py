@@ -3,7 +3,7 @@
 ```
 <out>/run.json          algo, task, config, seed, transport, plants (written once)
 <out>/checkpoint.pt     latest state (plain tensors and numbers: torch.load(weights_only=True))
-<out>/metrics.jsonl     one JSON object per epoch, fields EPOCH_FIELDS (+ algorithm figures)
+<out>/metrics.jsonl     one JSON object per epoch, fields EPOCH_FIELDS (+ algorithm statistics)
 ```
 Every write is atomic (temporary file, fsync, rename), so a kill at any moment leaves the
 previous complete checkpoint; metrics lines are appended and fsynced after each epoch, and
@@ -14,7 +14,8 @@ import os
 
 import torch
 
-from rl_agent.metrics import EPOCH_FIELDS  # noqa: F401  (re-exported)
+
+IDENTITY_KEYS = ("algo", "task", "config", "seed", "intrinsic")   # what makes two runs one
 
 
 class RunDirError(RuntimeError):
@@ -38,18 +39,29 @@ class RunDir:
         self.metrics_file = os.path.join(self.path, "metrics.jsonl")
 
     # -- identity -------------------------------------------------------------------------
+    def check(self, description):
+        """RunDirError unless the directory is new or holds the same run (algo, task,
+        config, seed, intrinsic), so a resume cannot mix two experiments. Writes nothing;
+        returns the existing description, or None for a new run."""
+        if not os.path.exists(self.run_file):
+            if os.path.exists(self.path) and not os.path.isdir(self.path):
+                raise RunDirError(f"{self.path} is a file, not a run directory; choose "
+                                  "another 'out'")
+            return None
+        existing = self.read_description()
+        for key in IDENTITY_KEYS:
+            if existing.get(key) != description.get(key):
+                raise RunDirError(
+                    f"{self.path} holds another run ({key} = {existing.get(key)!r}, this "
+                    f"one has {description.get(key)!r}); choose a new 'out' or delete it")
+        return existing
+
     def describe(self, description):
-        """Write ``run.json`` for a new run, or check that an existing one is the same run
-        (algo, task, config, seed) so a resume cannot mix two experiments."""
-        os.makedirs(self.path, exist_ok=True)
-        if os.path.exists(self.run_file):
-            existing = self.read_description()
-            for key in ("algo", "task", "config", "seed", "intrinsic"):
-                if existing.get(key) != description.get(key):
-                    raise RunDirError(
-                        f"{self.path} holds another run ({key} = {existing.get(key)!r}, this "
-                        f"one has {description.get(key)!r}); choose a new 'out' or delete it")
+        """Write ``run.json`` for a new run (after :meth:`check`); an existing one is kept."""
+        existing = self.check(description)
+        if existing is not None:
             return existing
+        os.makedirs(self.path, exist_ok=True)
         _atomic_write(self.run_file, lambda h: h.write(
             json.dumps(description, indent=2, sort_keys=True).encode()))
         return description

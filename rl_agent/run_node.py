@@ -13,13 +13,12 @@ import numpy as np
 import torch
 
 from cartpole_sim import physics, tasks
-from cartpole_sim.job import run_job
-from cartpole_sim.node_tools import ParamSpec, StartupError, declare_parameters
-from cartpole_sim.plant_client import make_task_env
-from rl_agent.algorithms import ALGORITHM_CLASSES
-from rl_agent.rollout import collect_episodes
+from cartpole_sim.plant_client import TRANSPORTS, check_transport, declare_plants, make_task_env
+from cartpole_sim.ros_common.params import ParamSpec, StartupError, declare_parameters
+from cartpole_sim.ros_common.process import run_job
+from rl_agent.algorithms.registry import ALGORITHM_CLASSES
+from rl_agent.algorithms.rollout import collect_episodes
 from rl_agent.run_dir import RunDir, RunDirError, load_checkpoint_file
-from rl_agent.train_node import TRANSPORTS, declare_plants
 
 PARAMETERS = (
     ParamSpec("checkpoint", "", str, description="run directory or checkpoint.pt"),
@@ -59,9 +58,14 @@ def load_agent(checkpoint):
 def run(node, executor):
     params = declare_parameters(node, PARAMETERS)
     plants = declare_plants(node)
-    torch.set_num_threads(1)
     agent, description, epoch = load_agent(params["checkpoint"])
     task = params["task"] or description["task"]
+    trained_size = tasks.get_task(description["task"]).observation_size
+    if tasks.get_task(task).observation_size != trained_size:
+        raise StartupError(f"task {task} has other observations than {description['task']}, "
+                           "the task the policy was trained on")
+    check_transport(task, params["transport"])
+    torch.set_num_threads(1)
     env = make_task_env(task, plants, params["transport"], params["seed"], node, executor,
                         params["model"], params["timeout"])
 

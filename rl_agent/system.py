@@ -7,16 +7,20 @@ the intrinsic-reward node when ``intrinsic`` asks for one (over ROS), and the tr
 on them, supervises all of them, and stops all of them cleanly on
 Ctrl-C or when any one fails. Its own parameters: ``num_plants`` (2), ``sim_model``
 (``quanser_v19``), ``record`` (``true``: every topic is recorded into
-``<out>/bags/session-<n>.mcap``). Every other ``-p name:=value`` goes to the train node (``algo``,
-``task``, ``epochs``, ``seed``, ``out``, config keys …); ``plants`` is set here.
+``<out>/bags/session-<n>.mcap``). Every other ``-p name:=value`` goes to the train node
+(``algo``, ``task``, ``epochs``, ``seed``, ``out``, config keys …); ``plants`` is set here.
+
+Before anything starts, the train node checks its parameters (``-p check:=true``): a bad
+one stops the command with the train node's one-line message, nothing written.
 """
 import os
+import subprocess
 import sys
 
 from cartpole_sim import physics
-from cartpole_sim.launch import ProcessGroup, ros2_command
+from cartpole_sim.ros_common.launch import ProcessGroup, ros2_command
 from rl_agent.metrics import default_run_dir
-from rl_agent.record_node import recorder_command
+from rl_agent.recording.topics import recorder_command
 
 OWN_PARAMETERS = {"num_plants": "2", "sim_model": "quanser_v19", "record": "true"}
 DEFAULT_TRAIN = {"algo": "trpo", "task": "CartpoleStabShort-v0", "epochs": "20"}
@@ -48,11 +52,11 @@ def parse_parameters(argv):
 
 def next_bag_path(out):
     """``<out>/bags/session-<n>.mcap`` with the first n not taken (a resumed run records
-    its new session into a new bag; bags are never overwritten)."""
+    its new session into a new bag; bags are never overwritten; the recorder makes the
+    folder)."""
     n = 1
     while os.path.exists(os.path.join(out, "bags", f"session-{n}.mcap")):
         n += 1
-    os.makedirs(os.path.join(out, "bags"), exist_ok=True)
     return os.path.join(out, "bags", f"session-{n}.mcap")
 
 
@@ -107,6 +111,9 @@ def main(argv=None):
     except UsageError as error:
         print(f"system: error: {error}\n{USAGE}", file=sys.stderr)
         return 2
+    check = subprocess.run(processes["train"] + ["-p", "check:=true"], stdout=subprocess.DEVNULL)
+    if check.returncode != 0:
+        return check.returncode
     with ProcessGroup() as group:
         for name, process_argv in processes.items():
             group.start(name, process_argv)

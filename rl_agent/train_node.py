@@ -12,26 +12,26 @@ results for the same seed), ``out`` (run directory; an existing one is resumed),
 ``model`` (physics of local plants), ``intrinsic`` (``none`` | ``prediction_error`` |
 ``surprisal``), ``intrinsic_scale`` (C), ``intrinsic_decay``, ``intrinsic_transport``
 (``ros``: the IM node, ``local``: in-process), ``intrinsic_normalise``,
-``intrinsic_value`` (``combined`` | ``separate``, TRPO/PPO). Any config key given as a parameter (``-p delta:=0.02``) overrides the
-file. Progress is printed per epoch and published on ``~/metrics/epoch``
-(Float64MultiArray, fields ``rl_agent.run_dir.EPOCH_FIELDS``).
+``intrinsic_value`` (``combined`` | ``separate``, TRPO/PPO), ``check`` (validate, then
+exit). Any config key given as a parameter (``-p delta:=0.02``) overrides the file.
+Progress is printed per epoch and published on ``~/metrics/epoch`` (Float64MultiArray,
+fields ``rl_agent.metrics.EPOCH_FIELDS``). Every parameter and combination is checked
+before the run directory is written or a plant is contacted.
 """
 import torch
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from cartpole_sim import physics, tasks
-from cartpole_sim.job import JobError, run_job
-from cartpole_sim.node_tools import ParameterError, ParamSpec, StartupError, declare_parameters
-from cartpole_sim.plant_client import make_task_env, parse_plants
+from cartpole_sim.plant_client import TRANSPORTS, check_transport, declare_plants, make_task_env
+from cartpole_sim.ros_common.params import (ParameterError, ParamSpec, StartupError,
+                                            declare_parameters, parameter_overrides)
+from cartpole_sim.ros_common.process import JobError, run_job
 from rl_agent import config as configs
-from rl_agent.algorithms import ALGORITHM_CLASSES
+from rl_agent.algorithms.registry import ALGORITHM_CLASSES, ON_POLICY
 from rl_agent.intrinsic import INTRINSIC_CHOICES, LocalIntrinsic
-from rl_agent.metrics import default_run_dir
-from rl_agent.run_dir import EPOCH_FIELDS, RunDir, RunDirError
+from rl_agent.metrics import EPOCH_FIELDS, default_run_dir
+from rl_agent.run_dir import RunDir, RunDirError
 from rl_agent.trainer import Trainer
-
-TRANSPORTS = ("ros", "local")
-ON_POLICY_ALGORITHMS = ("trpo", "ppo")
 
 PARAMETERS = (
     ParamSpec("algo", "trpo", str, choices=tuple(ALGORITHM_CLASSES)),
@@ -56,22 +56,16 @@ PARAMETERS = (
     ParamSpec("intrinsic_value", "combined", str, choices=("combined", "separate"),
               description="TRPO/PPO: one value function on R_aug, or one each for R_ex "
                           "and R_im with advantages combined (thesis §3.3.3)"),
+    ParamSpec("check", False, bool,
+              description="check every parameter and the run directory, then exit "
+                          "(nothing is written, no plant contacted)"),
 )
-PLANTS_DEFAULT = ["/cartpole"]
-
-
-def declare_plants(node):
-    """The ``plants`` parameter: a string array or a comma-separated string."""
-    from rcl_interfaces.msg import ParameterDescriptor
-    value = node.declare_parameter("plants", PLANTS_DEFAULT,
-                                   ParameterDescriptor(dynamic_typing=True)).value
-    return parse_plants(value)
 
 
 def config_overrides(node, known):
     """``-p key:=value`` parameters that are config keys; others are errors."""
     overrides = {}
-    for name, parameter in getattr(node, "_parameter_overrides", {}).items():
+    for name, parameter in parameter_overrides(node).items():
         if name in known or name == "use_sim_time" or name.startswith("qos_overrides."):
             continue
         if name not in configs.SCHEMA:
@@ -126,12 +120,22 @@ def make_intrinsic(params, obs_size, node, executor):
     return RosIntrinsic(node, executor, *args, timeout=params["timeout"], **kwargs).connect()
 
 
+def check_combinations(params):
+    """Parameters that are valid alone but not together: StartupError naming them."""
+    check_transport(params["task"], params["transport"])
+    if params["intrinsic_value"] == "separate" and (
+            params["algo"] not in ON_POLICY or params["intrinsic"] == "none"):
+        raise StartupError(f"intrinsic_value:=separate needs an intrinsic method and algo "
+                           f"{' or '.join(ON_POLICY)}")
+
+
 def train(node, executor):
+    # Everything is checked before anything is written or contacted.
     params = declare_parameters(node, PARAMETERS)
     plants = declare_plants(node)
     known = {spec.name for spec in PARAMETERS} | {"plants"}
     config = load_config(params["algo"], params["config"], config_overrides(node, known))
-    torch.set_num_threads(params["threads"])
+    check_combinations(params)
     out = params["out"] or default_run_dir(params["algo"], params["task"], params["seed"])
     epochs = params["epochs"] or config["max_episodes"]
     run_dir = RunDir(out)
@@ -140,24 +144,30 @@ def train(node, executor):
                    "plants": plants, "model": params["model"], "fields": list(EPOCH_FIELDS),
                    "intrinsic": {k: params[k] for k in params if k.startswith("intrinsic")}}
     try:
-        run_dir.describe(description)
+        run_dir.check(description)
     except RunDirError as error:
         raise JobError(str(error)) from None
     try:
         seed = plant_seed(params["seed"], run_dir)
     except RunDirError as error:
         raise JobError(f"{error}; delete it to start over") from None
+    if params["check"]:
+        print(f"train: parameters are valid; run directory {run_dir.path}", flush=True)
+        return 0
+
+    torch.set_num_threads(params["threads"])
     env = make_task_env(params["task"], plants, params["transport"], seed, node, executor,
                         params["model"], params["timeout"])
     intrinsic = make_intrinsic(params, env.spec.observation_size, node, executor)
     options = {"intrinsic": intrinsic}
     if params["intrinsic_value"] == "separate":
-        if params["algo"] not in ON_POLICY_ALGORITHMS or intrinsic is None:
-            raise StartupError("intrinsic_value:=separate needs an intrinsic method and "
-                               "algo trpo or ppo")
         options["separate_intrinsic_value"] = True
     agent = ALGORITHM_CLASSES[params["algo"]](config, env.spec.observation_size, 1,
                                               seed=params["seed"], **options)
+    try:
+        run_dir.describe(description)
+    except RunDirError as error:
+        raise JobError(str(error)) from None
     publisher = node.create_publisher(Float64MultiArray, "~/metrics/epoch", 100)
     print(f"train: {params['algo']} ({config['name']}) on {params['task']}, "
           f"{len(plants)} plant(s) over {params['transport']}, {epochs} epochs, "

@@ -1,14 +1,17 @@
 """The algorithm-independent training loop (no ROS): epochs, metrics, checkpoints, resume,
-progress. Algorithms provide ``run_epoch(env) -> EpochResult`` and ``state_dict`` /
-``load_state_dict``; the env is a :class:`cartpole_sim.tasks.VecTaskEnv` whose plants are
-in-process or remote.
+progress. An algorithm is an :class:`Agent`; the env is a
+:class:`cartpole_sim.tasks.VecTaskEnv` whose plants are in-process or remote.
 """
 import time
 from dataclasses import dataclass, field
+from typing import Optional, Protocol
 
 import numpy as np
 
-from rl_agent.run_dir import EPOCH_FIELDS, RunDirError
+from cartpole_sim.tasks import VecTaskEnv
+from rl_agent.intrinsic import IntrinsicSource
+from rl_agent.metrics import epoch_row
+from rl_agent.run_dir import RunDirError
 
 
 @dataclass
@@ -22,7 +25,25 @@ class EpochResult:
     sample_time: float
     update_time: float
     intrinsic_time: float = 0.0
-    figures: dict = field(default_factory=dict)   # algorithm-specific (kl, losses, …)
+    statistics: dict = field(default_factory=dict)   # algorithm-specific (kl, losses, …)
+
+
+class Agent(Protocol):
+    """What the trainer and the run node need of an algorithm (TRPO, PPO, DQN, DDPG)."""
+
+    intrinsic: Optional[IntrinsicSource]     # the source of R_im, None without one
+
+    def run_epoch(self, env: VecTaskEnv) -> EpochResult:
+        """One training iteration (DESIGN §6)."""
+
+    def act_deterministic(self, obs: np.ndarray) -> np.ndarray:
+        """The policy's action for each row of ``obs``, without exploration."""
+
+    def state_dict(self) -> dict:
+        """Everything a resume needs (plain tensors and numbers)."""
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` returned."""
 
 
 def format_duration(seconds):
@@ -37,7 +58,8 @@ def format_duration(seconds):
 class Trainer:
     """Runs ``epochs`` epochs of ``agent`` on ``env``, resuming from ``run_dir``."""
 
-    def __init__(self, agent, env, run_dir, epochs, progress=print, publish=None):
+    def __init__(self, agent: Agent, env: VecTaskEnv, run_dir, epochs, progress=print,
+                 publish=None):
         self.agent, self.env, self.run_dir = agent, env, run_dir
         self.epochs = int(epochs)
         self.progress = progress
@@ -80,24 +102,25 @@ class Trainer:
         session_start, session_epochs = time.monotonic(), 0
         wall_at_start = self.wall_time
         spec = self.env.spec
-        intrinsic = getattr(self.agent, "intrinsic", None)
         while self.epoch < self.epochs:
-            if intrinsic is not None:
-                intrinsic.set_epoch(self.epoch)
+            if self.agent.intrinsic is not None:
+                self.agent.intrinsic.set_epoch(self.epoch)
             result = self.agent.run_epoch(self.env)
             self.epoch += 1
             session_epochs += 1
             self.total_samples += result.samples
             self.wall_time = wall_at_start + time.monotonic() - session_start
             returns = result.episode_returns
-            row = dict(zip(EPOCH_FIELDS, (
-                self.epoch, len(returns), float(returns.mean()), float(returns.min()),
-                float(returns.max()), float(spec.fraction_of_max(returns.mean())),
-                float(result.episode_shadow_returns.mean()),
-                float(result.episode_lengths.mean()), int(result.samples),
-                self.total_samples, result.sample_time, result.update_time,
-                result.intrinsic_time, self.wall_time)))
-            row.update({k: float(v) for k, v in result.figures.items()})
+            row = epoch_row(
+                epoch=self.epoch, episodes=len(returns), return_mean=float(returns.mean()),
+                return_min=float(returns.min()), return_max=float(returns.max()),
+                return_fraction=float(spec.fraction_of_max(returns.mean())),
+                shadow_return_mean=float(result.episode_shadow_returns.mean()),
+                episode_length_mean=float(result.episode_lengths.mean()),
+                samples=int(result.samples), total_samples=self.total_samples,
+                sample_time=result.sample_time, update_time=result.update_time,
+                intrinsic_time=result.intrinsic_time, wall_time=self.wall_time)
+            row.update({k: float(v) for k, v in result.statistics.items()})
             self.run_dir.append_metrics(row)
             self.checkpoint()
             self.publish(row)

@@ -41,6 +41,10 @@ from pathlib import Path
 
 import pytest
 
+from cartpole_sim.ros_common.ament import ensure_ament_prefix_path
+
+ensure_ament_prefix_path()     # what the entry points do: the ament index needs the venv
+
 DEFAULT_TIMEOUT = 30.0            # seconds; generous on purpose (2 shared cores)
 STOP_TIMEOUT = 10.0               # per stage of RosProcess.stop
 DOMAIN_RANGE = range(1, 102)      # 1..101
@@ -377,7 +381,7 @@ class RosTestNode:
 
     def __init__(self, context, name, namespace="/"):
         from rclpy.node import Node
-        from cartpole_sim.node_tools import make_executor
+        from cartpole_sim.ros_common.process import make_executor
         self.context = context
         self.node = Node(name, namespace=namespace, context=context)
         self.executor = make_executor(context=context)

@@ -1,4 +1,4 @@
-"""rl_agent.bag: rosbag2-compatible MCAP writing, reading, recovery (no ROS graph needed)."""
+"""rl_agent.recording: rosbag2-compatible MCAP writing, reading, recovery (no ROS graph needed)."""
 import os
 import re
 
@@ -13,10 +13,19 @@ from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
-from cartpole_sim.node_tools import JointStateCdr, pack_float64
-from rl_agent import bag, recover
-from rl_agent.record_node import recorder_command
-from rl_agent.replay_node import paced
+from cartpole_sim.contract import JointStateCdr, pack_float64
+from rl_agent.recording import recover as recover_command
+from rl_agent.recording.definitions import (header_stamp_ns, message_definition,
+                                            starts_with_header, type_hash)
+from rl_agent.recording.format import (BagError, BagMessage, parse_qos_profiles, qos_profile,
+                                       qos_profiles_yaml)
+from rl_agent.recording.reader import BagReader
+from rl_agent.recording.run_metadata import (read_run_metrics, run_metadata, write_epoch_fields,
+                                             write_run_metadata)
+from rl_agent.recording.salvage import flushed_messages, recover
+from rl_agent.recording.topics import TopicFilter, parse_topic_list, recorder_command
+from rl_agent.recording.writer import BagWriter
+from rl_agent.recording.replay_node import paced
 
 with warnings.catch_warnings():      # the module warns at import about its own future
     warnings.simplefilter("ignore", DeprecationWarning)
@@ -78,7 +87,7 @@ class FakeClock:
 
 @pytest.mark.parametrize("type_name", sorted(EXPECTED_DEFINITIONS))
 def test_definition_is_rosbag2s_text(type_name):
-    encoding, text = bag.message_definition(type_name)
+    encoding, text = message_definition(type_name)
     assert encoding == "ros2msg"
     assert text == EXPECTED_DEFINITIONS[type_name]
 
@@ -97,7 +106,7 @@ VIEWS = {
 
 @pytest.mark.parametrize("type_name", sorted(EXPECTED_DEFINITIONS))
 def test_mcap_ros2_decodes_with_the_definition(type_name):
-    _, text = bag.message_definition(type_name)
+    _, text = message_definition(type_name)
     schema = Schema(id=1, name=type_name, encoding="ros2msg", data=text.encode())
     decode = DecoderFactory().decoder_for("cdr", schema)
     sample, view = SAMPLES[type_name], VIEWS[type_name]
@@ -105,35 +114,35 @@ def test_mcap_ros2_decodes_with_the_definition(type_name):
 
 
 def test_type_hash_header_and_unknown_types():
-    assert re.fullmatch(r"RIHS01_[0-9a-f]{64}", bag.type_hash("sensor_msgs/msg/JointState"))
-    assert bag.type_hash("sensor_msgs/msg/JointState") != bag.type_hash("std_msgs/msg/Float64")
-    assert bag.starts_with_header("sensor_msgs/msg/JointState")
-    assert not bag.starts_with_header("std_msgs/msg/Float64MultiArray")
-    assert bag.message_definition("no_such_pkg/msg/Thing") == ("", "")
-    assert bag.type_hash("no_such_pkg/msg/Thing") == ""
+    assert re.fullmatch(r"RIHS01_[0-9a-f]{64}", type_hash("sensor_msgs/msg/JointState"))
+    assert type_hash("sensor_msgs/msg/JointState") != type_hash("std_msgs/msg/Float64")
+    assert starts_with_header("sensor_msgs/msg/JointState")
+    assert not starts_with_header("std_msgs/msg/Float64MultiArray")
+    assert message_definition("no_such_pkg/msg/Thing") == ("", "")
+    assert type_hash("no_such_pkg/msg/Thing") == ""
     data = serialize_message(joint_state(k=1234))
-    assert bag.header_stamp_ns(data, -1) == 1234 * 2_000_000
-    assert bag.header_stamp_ns(b"\x00\x01", -1) == -1
+    assert header_stamp_ns(data, -1) == 1234 * 2_000_000
+    assert header_stamp_ns(b"\x00\x01", -1) == -1
 
 
 def test_qos_yaml_is_rosbag2s():
-    text = bag.qos_profiles_yaml([bag.qos_profile(durability="transient_local")])
+    text = qos_profiles_yaml([qos_profile(durability="transient_local")])
     assert text.splitlines()[:4] == ["- history: unknown", "  depth: 0",
                                      "  reliability: reliable", "  durability: transient_local"]
     assert "  deadline:\n    sec: 9223372036\n    nsec: 854775807" in text
-    assert bag.parse_qos_profiles(text) == [bag.qos_profile(durability="transient_local")]
+    assert parse_qos_profiles(text) == [qos_profile(durability="transient_local")]
 
 
 def test_topic_selection():
-    assert bag.parse_topic_list("[/a, b ,/c/d]") == ["/a", "/b", "/c/d"]
-    assert bag.parse_topic_list(["/x", "y"]) == ["/x", "/y"]
-    assert bag.parse_topic_list("") == []
-    everything = bag.TopicFilter()
+    assert parse_topic_list("[/a, b ,/c/d]") == ["/a", "/b", "/c/d"]
+    assert parse_topic_list(["/x", "y"]) == ["/x", "/y"]
+    assert parse_topic_list("") == []
+    everything = TopicFilter()
     assert everything("/cartpole/joint_states") and not everything("/a/_hidden")
-    chosen = bag.TopicFilter(["/a"], r"/cartpole_\d+/.*")
+    chosen = TopicFilter(["/a"], r"/cartpole_\d+/.*")
     assert chosen("/a") and chosen("/cartpole_3/cmd_voltage") and not chosen("/b")
     with pytest.raises(ValueError, match="invalid regular expression"):
-        bag.TopicFilter(regex="(")
+        TopicFilter(regex="(")
 
 
 def test_recorder_command():
@@ -149,16 +158,16 @@ def write_sample_bag(path, compression="none", messages=50, clock=None):
     """A bag with joint states, commands and metrics; returns what was written."""
     cdr = JointStateCdr()
     written = []
-    with bag.BagWriter(path, compression, clock=clock or FakeClock()) as writer:
+    with BagWriter(path, compression, clock=clock or FakeClock()) as writer:
         states = writer.add_topic("/cartpole/joint_states", "sensor_msgs/msg/JointState",
-                                  [bag.qos_profile(durability="transient_local")])
+                                  [qos_profile(durability="transient_local")])
         commands = writer.add_topic("/cartpole/cmd_voltage", "std_msgs/msg/Float64")
-        bag.write_epoch_fields(writer, ["epoch", "return_mean"])
-        bag.write_run_metadata(writer, "run.json", {"algo": "trpo", "seed": 3})
+        write_epoch_fields(writer, ["epoch", "return_mean"])
+        write_run_metadata(writer, "run.json", {"algo": "trpo", "seed": 3})
         for k in range(messages):
             state = cdr.pack(k, 0.01 * k, -3.0, 0.5, -0.5, 0.1 * k)
             command = pack_float64(0.1 * k)
-            writer.write(states, state, 10_000 + 2 * k, bag.header_stamp_ns(state, None))
+            writer.write(states, state, 10_000 + 2 * k, header_stamp_ns(state, None))
             writer.write(commands, command, 10_001 + 2 * k)
             written += [("/cartpole/joint_states", state), ("/cartpole/cmd_voltage", command)]
     return written
@@ -169,20 +178,20 @@ def test_round_trip_in_our_reader_mcap_ros2_and_rosbags(tmp_path, compression):
     from rosbags.rosbag2 import Reader
     path = str(tmp_path / "run.mcap")
     written = write_sample_bag(path, compression)
-    with bag.BagReader(path) as reader:
+    with BagReader(path) as reader:
         assert reader.header.profile == "ros2"
         assert reader.message_count == 100
         assert (reader.start_time, reader.end_time) == (10_000, 10_099)
         states = reader.topics["/cartpole/joint_states"]
         assert (states.type, states.message_count, states.message_encoding) == \
             ("sensor_msgs/msg/JointState", 50, "cdr")
-        assert states.type_hash == bag.type_hash("sensor_msgs/msg/JointState")
+        assert states.type_hash == type_hash("sensor_msgs/msg/JointState")
         assert states.offered_qos_profiles[0]["durability"] == "transient_local"
         got = list(reader.messages())
         assert [(m.topic, m.data) for m in got] == written
         assert got[2].publish_time == 2_000_000          # header stamp of tick 1
         assert got[3].publish_time == got[3].log_time     # no header: the log time
-        run, fields = bag.run_metadata(reader.metadata)
+        run, fields = run_metadata(reader.metadata)
         assert run == {"algo": "trpo", "seed": 3} and fields == ("epoch", "return_mean")
         meta = yaml.safe_load(reader.metadata["rosbag2"]["serialized_metadata"])
     assert meta["version"] == 9 and meta["storage_identifier"] == "mcap"
@@ -190,7 +199,7 @@ def test_round_trip_in_our_reader_mcap_ros2_and_rosbags(tmp_path, compression):
     assert meta["duration"] == {"nanoseconds": 99}
     assert [t["message_count"] for t in meta["topics_with_message_count"]] == [50, 50]
     assert meta["topics_with_message_count"][0]["topic_metadata"]["offered_qos_profiles"] \
-        == [bag.qos_profile(durability="transient_local")]
+        == [qos_profile(durability="transient_local")]
 
     decoded = list(read_ros2_messages(path))
     assert len(decoded) == 100
@@ -216,39 +225,39 @@ def test_zstd_is_smaller(tmp_path):
 def test_never_overwrites(tmp_path):
     path = tmp_path / "run.mcap"
     path.write_bytes(b"precious")
-    with pytest.raises(bag.BagError, match="exists"):
-        bag.BagWriter(str(path))
+    with pytest.raises(BagError, match="exists"):
+        BagWriter(str(path))
     assert path.read_bytes() == b"precious"
 
 
 def test_chunks_reach_the_disk_within_the_flush_period(tmp_path):
     path = str(tmp_path / "run.mcap")
     clock = FakeClock()
-    writer = bag.BagWriter(path, clock=clock, flush_period=0.5)
+    writer = BagWriter(path, clock=clock, flush_period=0.5)
     channel = writer.add_topic("/x", "std_msgs/msg/Float64")
     writer.write(channel, pack_float64(1.0), 1)
     clock.now = 0.4
     writer.flush_if_due()
-    assert bag.flushed_messages(path) == []           # the chunk is still open
+    assert flushed_messages(path) == []           # the chunk is still open
     clock.now = 0.5
     writer.flush_if_due()                             # the timer's check
-    assert [m.data for m in bag.flushed_messages(path)] == [pack_float64(1.0)]
+    assert [m.data for m in flushed_messages(path)] == [pack_float64(1.0)]
     writer.write(channel, pack_float64(2.0), 2)       # opens a chunk at 0.5 …
     clock.now = 1.0
     writer.write(channel, pack_float64(3.0), 3)       # … a write 0.5 s later flushes it
-    assert len(bag.flushed_messages(path)) == 3
+    assert len(flushed_messages(path)) == 3
     writer.abandon()
 
 
 def test_read_run_metrics(tmp_path):
     path = str(tmp_path / "run.mcap")
-    with bag.BagWriter(path) as writer:
+    with BagWriter(path) as writer:
         channel = writer.add_topic("/train/metrics/epoch", "std_msgs/msg/Float64MultiArray")
-        bag.write_run_metadata(writer, "run.json", {"algo": "ppo", "seed": 1})
+        write_run_metadata(writer, "run.json", {"algo": "ppo", "seed": 1})
         for epoch in (1, 2):
             writer.write(channel, serialize_message(
                 multi_array([epoch, 10.0 * epoch], "epoch,return_mean")), epoch)
-    description, rows = bag.read_run_metrics(path)
+    description, rows = read_run_metrics(path)
     assert description == {"algo": "ppo", "seed": 1}
     assert rows == [{"epoch": 1.0, "return_mean": 10.0}, {"epoch": 2.0, "return_mean": 20.0}]
 
@@ -264,8 +273,8 @@ def test_reader_errors_are_one_line(tmp_path):
     cases = {"missing.mcap": "no such file", "empty.mcap": "is empty",
              "junk.mcap": "not an MCAP file", "cut.mcap": "is cut off", ".": "directory"}
     for name, message in cases.items():
-        with pytest.raises(bag.BagError, match=message) as error:
-            bag.BagReader(str(tmp_path / name))
+        with pytest.raises(BagError, match=message) as error:
+            BagReader(str(tmp_path / name))
         assert "\n" not in str(error.value)
 
 
@@ -273,9 +282,9 @@ def killed_writer_bag(path, chunks=4, per_chunk=10):
     """A bag whose writer died: ``chunks`` flushed chunks of ``per_chunk`` messages each
     and 3 more messages never flushed. Returns (the messages in order, chunk end offsets)."""
     clock = FakeClock()
-    writer = bag.BagWriter(path, compression="zstd", clock=clock, flush_period=1.0)
+    writer = BagWriter(path, compression="zstd", clock=clock, flush_period=1.0)
     channel = writer.add_topic("/x", "std_msgs/msg/Float64")
-    bag.write_epoch_fields(writer, ["epoch"])
+    write_epoch_fields(writer, ["epoch"])
     ends, sent = [], []
     for i in range(chunks * per_chunk + 3):
         data = pack_float64(float(i))
@@ -300,14 +309,14 @@ def test_recover_keeps_every_message_of_the_complete_chunks(tmp_path):
                       (ends[3], 40)):
         truncated = tmp_path / f"cut{cut}.mcap"
         truncated.write_bytes(whole[:cut])
-        assert len(bag.flushed_messages(str(truncated))) == kept
+        assert len(flushed_messages(str(truncated))) == kept
         out = str(tmp_path / f"recovered{cut}.mcap")
-        report = bag.recover(str(truncated), out)
+        report = recover(str(truncated), out)
         assert (report.messages, report.topics, report.complete) == (kept, 1, False)
-        with bag.BagReader(out) as reader:
+        with BagReader(out) as reader:
             assert [m.data for m in reader.messages()] == sent[:kept]
             assert reader.topics["/x"].message_count == kept
-            assert bag.run_metadata(reader.metadata)[1] == ("epoch",)
+            assert run_metadata(reader.metadata)[1] == ("epoch",)
             assert "rosbag2" in reader.metadata
         assert len(list(read_ros2_messages(out))) == kept
 
@@ -316,9 +325,9 @@ def test_recover_a_complete_bag_and_its_errors(tmp_path, capsys):
     complete = str(tmp_path / "complete.mcap")
     written = write_sample_bag(complete, "zstd")
     out = str(tmp_path / "copy.mcap")
-    assert recover.main([complete, out]) == 0
+    assert recover_command.main([complete, out]) == 0
     assert "100 messages on 2 topics recovered; source complete" in capsys.readouterr().out
-    with bag.BagReader(out) as reader:
+    with BagReader(out) as reader:
         assert [(m.topic, m.data) for m in reader.messages()] == written
     (tmp_path / "header_only.mcap").write_bytes(open(complete, "rb").read()[:5])
     for argv, message in (([complete, out], "exists"),
@@ -327,7 +336,7 @@ def test_recover_a_complete_bag_and_its_errors(tmp_path, capsys):
                           ([str(tmp_path / "header_only.mcap"), str(tmp_path / "o.mcap")],
                            "not an MCAP file"),
                           ([complete], "expected 2 arguments")):
-        assert recover.main(argv) != 0
+        assert recover_command.main(argv) != 0
         err = capsys.readouterr().err
         assert message in err and err.count("\n") == 1, err
     assert not os.path.exists(tmp_path / "o.mcap")
@@ -344,8 +353,8 @@ def test_paced_keeps_the_recorded_spacing_scaled_by_rate():
         slept.append(round(seconds, 9))
         clock.now += seconds
 
-    messages = [bag.BagMessage("/x", t, t, b"") for t in (5_000_000_000, 5_500_000_000,
-                                                          5_500_000_000, 7_000_000_000)]
+    messages = [BagMessage("/x", t, t, b"") for t in (5_000_000_000, 5_500_000_000,
+                                                      5_500_000_000, 7_000_000_000)]
     assert list(paced(messages, 2.0, clock, sleep)) == messages
     assert slept == [0.25, 0.75]
     slept.clear()

@@ -126,7 +126,8 @@ def test_unknown_method_lists_the_valid_ones():
 
 
 def test_fused_adam_matches_torch_adam_and_shares_its_checkpoint_layout():
-    from intrinsic_reward.nets import FusedAdam, mlp
+    from intrinsic_reward.nets import mlp
+    from intrinsic_reward.optim import FusedAdam
     torch.manual_seed(0)
     ours_net = mlp([4, 8, 2], "ReLU")
     torch_net = copy.deepcopy(ours_net)

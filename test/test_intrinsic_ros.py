@@ -8,7 +8,7 @@ from std_msgs.msg import Float64MultiArray
 
 from intrinsic_reward import protocol
 from intrinsic_reward.methods import METHODS, IntrinsicRewarder
-from rl_agent.algorithms import ALGORITHM_CLASSES
+from rl_agent.algorithms.registry import ALGORITHM_CLASSES
 
 TRAIN_TIMEOUT = 240.0
 FAST = {"epochs": 1, "task": "CartpoleStabShort-v0"}

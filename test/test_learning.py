@@ -16,7 +16,7 @@ import torch
 
 from cartpole_sim import tasks
 from rl_agent import config as configs
-from rl_agent.algorithms import ALGORITHM_CLASSES
+from rl_agent.algorithms.registry import ALGORITHM_CLASSES
 
 OVERRIDES = {
     "dqn": {"activation": "ReLU", "steps_between_updates": 2,

@@ -12,11 +12,11 @@ from torch import nn
 
 from cartpole_sim import tasks
 from rl_agent import config as configs
-from rl_agent.algorithms import ALGORITHM_CLASSES
-from rl_agent.ddpg import DDPG, ddpg_target, soft_update
-from rl_agent.dqn import DQN, dqn_target, td_loss
-from rl_agent.noise import EpsilonGreedy, OrnsteinUhlenbeck
-from rl_agent.replay_buffer import ReplayBuffer
+from rl_agent.algorithms.registry import ALGORITHM_CLASSES
+from rl_agent.algorithms.ddpg import DDPG, ddpg_target, soft_update
+from rl_agent.algorithms.dqn import DQN, dqn_target, td_loss
+from rl_agent.algorithms.noise import EpsilonGreedy, OrnsteinUhlenbeck
+from rl_agent.algorithms.replay_buffer import ReplayBuffer
 
 torch.set_num_threads(1)
 
@@ -75,8 +75,8 @@ def test_dqn_update_uses_the_buffers_termination_not_truncation():
         expected = batch.rewards + 0.5 * (1 - batch.terminated) * agent.q_target(
             batch.next_obs).max(1).values
         q = agent.q(batch.obs).gather(1, batch.actions[:, None]).squeeze(1)
-    figures = agent.update(batch, batch.rewards)
-    assert figures["loss"] == pytest.approx(float(((expected - q) ** 2).mean()), rel=1e-5)
+    statistics = agent.update(batch, batch.rewards)
+    assert statistics["loss"] == pytest.approx(float(((expected - q) ** 2).mean()), rel=1e-5)
 
 
 def test_td_loss_mse_and_clipped_error_by_hand():
@@ -91,8 +91,8 @@ def test_td_loss_mse_and_clipped_error_by_hand():
 # -- target networks ---------------------------------------------------------------------------
 
 def _same(a, b):
-    return all(torch.equal(p, q) for p, q in zip(a.state_dict().values(),
-                                                  b.state_dict().values()))
+    return all(torch.equal(p, q)
+               for p, q in zip(a.state_dict().values(), b.state_dict().values()))
 
 
 def test_dqn_hard_target_copy_every_c_steps_counted_over_all_plants():
@@ -208,6 +208,7 @@ def test_ornstein_uhlenbeck_time_average_of_one_process():
 
 def test_buffer_wraps_around_and_keeps_the_newest():
     buffer = ReplayBuffer(5, 2, action_shape=(), action_dtype=np.int64)
+
     def rows(start, count):
         values = np.arange(start, start + count, dtype=float)
         return (np.stack([values, -values], 1), values.astype(int), values,
@@ -321,8 +322,8 @@ def test_an_intrinsic_source_augments_every_update_batch_with_applied_voltages(a
     original = agent.update
     agent.update = lambda batch, rewards: seen.append((batch, rewards)) or original(batch,
                                                                                     rewards)
-    figures = []
-    agent.learn(3, figures)
+    statistics = []
+    agent.learn(3, statistics)
     assert len(source.calls) == len(seen) == 3
     for (obs, actions, next_obs, r_ex), (batch, rewards) in zip(source.calls, seen):
         np.testing.assert_allclose(obs, batch.obs.numpy())
@@ -331,7 +332,7 @@ def test_an_intrinsic_source_augments_every_update_batch_with_applied_voltages(a
                     else 5.0 * batch.actions.numpy())           # ±5 V action_space
         assert actions.shape == (16, 1)
         np.testing.assert_allclose(actions, expected, rtol=1e-6)
-    summary = agent._figures(figures)
+    summary = agent._statistics(statistics)
     assert (summary["r_im_mean"], summary["intrinsic_scale"]) == (1.0, 0.5)
     state = agent.state_dict()
     assert int(state["intrinsic"]["calls"]) == 3
@@ -362,7 +363,7 @@ def test_resume_from_a_weights_only_checkpoint_continues_identically(algo, task)
     for _ in range(2):
         a, b = agent.run_epoch(env), resumed.run_epoch(resumed_env)
         np.testing.assert_array_equal(a.episode_returns, b.episode_returns)
-        assert a.figures == b.figures and a.figures["updates"] > 0
+        assert a.statistics == b.statistics and a.statistics["updates"] > 0
     assert (agent.steps, agent.updates) == (resumed.steps, resumed.updates)
 
 

@@ -4,10 +4,10 @@ import pytest
 import torch
 
 from rl_agent import config as configs
-from rl_agent.advantages import gae
-from rl_agent.networks import GaussianPolicy, flat_parameters, gaussian_kl
-from rl_agent.ppo import PPO, clipped_surrogate
-from rl_agent.trpo import TRPO, conjugate_gradient, fisher_vector_product
+from rl_agent.algorithms.advantages import gae
+from rl_agent.algorithms.networks import GaussianPolicy, flat_parameters, gaussian_kl
+from rl_agent.algorithms.ppo import PPO, clipped_surrogate
+from rl_agent.algorithms.trpo import TRPO, conjugate_gradient, fisher_vector_product
 
 torch.set_num_threads(1)
 
@@ -93,13 +93,13 @@ def test_trpo_step_respects_the_kl_bound(delta):
         mean_old, log_std_old = agent.policy(obs)
         old_log_probs = agent.policy.log_prob(obs, actions)
     before = flat_parameters(agent.policy).clone()
-    figures = agent.update_policy(obs, actions, old_log_probs, advantages)
+    statistics = agent.update_policy(obs, actions, old_log_probs, advantages)
     with torch.no_grad():
         mean, log_std = agent.policy(obs)
         kl = float(gaussian_kl(mean_old, log_std_old, mean, log_std).mean())
     assert not torch.equal(before, flat_parameters(agent.policy))      # it moved
-    assert 0.0 < kl <= delta and kl == pytest.approx(figures["kl"], rel=1e-5)
-    assert figures["surrogate_gain"] > 0
+    assert 0.0 < kl <= delta and kl == pytest.approx(statistics["kl"], rel=1e-5)
+    assert statistics["surrogate_gain"] > 0
     assert kl > 0.1 * delta        # a full natural step lands near the bound, not far inside
 
 

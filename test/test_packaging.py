@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from cartpole_sim import ros2_shim
+from cartpole_sim.ros_common import ros2_shim
 
 ROS2 = os.path.join(os.path.dirname(sys.executable), "ros2")
 ROS_PACKAGES = ("cartpole_sim", "rl_agent", "intrinsic_reward", "hw_bridge")

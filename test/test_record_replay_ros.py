@@ -14,9 +14,14 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from cartpole_sim import node_tools
+from cartpole_sim import contract
 from conftest import DEFAULT_TIMEOUT, wait_for
-from rl_agent import bag
+from rl_agent.recording.definitions import message_definition, type_hash
+from rl_agent.recording.format import BagError, qos_profile
+from rl_agent.recording.reader import BagReader
+from rl_agent.recording.run_metadata import run_metadata
+from rl_agent.recording.salvage import flushed_messages
+from rl_agent.recording.writer import BagWriter
 
 with warnings.catch_warnings():      # the module warns at import about its own future
     warnings.simplefilter("ignore", DeprecationWarning)
@@ -25,7 +30,7 @@ with warnings.catch_warnings():      # the module warns at import about its own 
 HOLD_STEPS = 5
 STATES = "/cartpole/joint_states"
 COMMANDS = "/cartpole/cmd_voltage"
-CDR = node_tools.JointStateCdr()
+CDR = contract.JointStateCdr()
 
 
 class LockstepClient:
@@ -36,8 +41,8 @@ class LockstepClient:
         self.ros = ros_node("record_client")
         node = self.ros.node
         self.states, self.commands = [], []
-        self.publisher = node.create_publisher(Float64, COMMANDS, node_tools.COMMAND_QOS)
-        node.create_subscription(JointState, STATES, self.states.append, node_tools.STATE_QOS,
+        self.publisher = node.create_publisher(Float64, COMMANDS, contract.COMMAND_QOS)
+        node.create_subscription(JointState, STATES, self.states.append, contract.STATE_QOS,
                                  raw=True)
         self.reset_client = node.create_client(Trigger, "/cartpole/reset")
 
@@ -51,7 +56,7 @@ class LockstepClient:
 
     def drive(self, commands, start=0):
         for i in range(start, start + commands):
-            data = node_tools.pack_float64(3.0 * math.sin(0.05 * i))
+            data = contract.pack_float64(3.0 * math.sin(0.05 * i))
             expected = len(self.states) + HOLD_STEPS
             self.publisher.publish(data)
             self.commands.append(data)
@@ -85,7 +90,7 @@ def topic_data(messages, topic):
 def wait_until_flushed(path, client):
     """Until the bag's complete chunks hold every state and command of the client."""
     wait_for(lambda: (lambda got: topic_data(got, STATES) == client.states and
-                      topic_data(got, COMMANDS) == client.commands)(bag.flushed_messages(path)),
+                      topic_data(got, COMMANDS) == client.commands)(flushed_messages(path)),
              message=f"{path} to hold {len(client.states)} states and "
                      f"{len(client.commands)} commands")
 
@@ -94,8 +99,7 @@ def state_values(data):
     return CDR.unpack(data)
 
 
-def test_a_recorded_run_decodes_in_standard_readers_and_replays(ros_launch, ros_node,
-                                                                  tmp_path):
+def test_a_recorded_run_decodes_in_standard_readers_and_replays(ros_launch, ros_node, tmp_path):
     out, run_json = tmp_path / "runs" / "run.mcap", tmp_path / "run.json"
     sim = start_sim(ros_launch)
     recorder = start_recorder(ros_launch, out, compression="zstd", metadata=str(run_json))
@@ -111,34 +115,34 @@ def test_a_recorded_run_decodes_in_standard_readers_and_replays(ros_launch, ros_
         late.publish(Float64(data=value))
     recorder.wait_for_output("metadata from .*run.json written")
     wait_until_flushed(str(out), client)
-    wait_for(lambda: len(topic_data(bag.flushed_messages(str(out)), "/late/topic")) == 2,
+    wait_for(lambda: len(topic_data(flushed_messages(str(out)), "/late/topic")) == 2,
              message="the late topic's messages in the bag")
     assert recorder.stop() == 0
     assert re.search(r"record: \d+ messages on \d+ topics written to", recorder.output())
 
     assert len(client.states) == 1 + 150 * HOLD_STEPS
-    with bag.BagReader(str(out)) as reader:
+    with BagReader(str(out)) as reader:
         recorded = list(reader.messages())
         topics = reader.topics
-        run, fields = bag.run_metadata(reader.metadata)
+        run, fields = run_metadata(reader.metadata)
     assert topic_data(recorded, STATES) == client.states
     assert topic_data(recorded, COMMANDS) == client.commands
     assert run == {"algo": "trpo", "seed": 7} and fields[:2] == ("epoch", "episodes")
     for name, type_name in ((STATES, "sensor_msgs/msg/JointState"),
                             (COMMANDS, "std_msgs/msg/Float64")):
         assert topics[name].type == type_name
-        assert topics[name].type_hash == bag.type_hash(type_name)     # rclpy's = the wheels'
+        assert topics[name].type_hash == type_hash(type_name)     # rclpy's = the wheels'
         assert topics[name].offered_qos_profiles[0]["reliability"] == "reliable"
     assert topics[STATES].offered_qos_profiles[0]["durability"] == "transient_local"
     assert [m.publish_time for m in recorded if m.topic == STATES] == \
         [state_values(d)[0] * 2_000_000 for d in client.states]        # header stamps
 
     expected_states = [state_values(d) for d in client.states]
-    expected_volts = [node_tools.unpack_float64(d) for d in client.commands]
+    expected_volts = [contract.unpack_float64(d) for d in client.commands]
     decoded = list(read_ros2_messages(str(out), topics=[STATES, COMMANDS]))
-    assert decoded[0].schema.data.decode() == bag.message_definition(
+    assert decoded[0].schema.data.decode() == message_definition(
         decoded[0].schema.name)[1]
-    assert [node_tools.joint_state_values(m.ros_msg) for m in decoded
+    assert [contract.joint_state_values(m.ros_msg) for m in decoded
             if m.channel.topic == STATES] == expected_states
     assert [m.ros_msg.data for m in decoded if m.channel.topic == COMMANDS] == expected_volts
     with AnyReader([out], default_typestore=get_typestore(Stores.EMPTY)) as reader:
@@ -146,7 +150,7 @@ def test_a_recorded_run_decodes_in_standard_readers_and_replays(ros_launch, ros_
                   if c.topic == STATES]
         volts = [reader.deserialize(raw, c.msgtype).data for c, _, raw in reader.messages()
                  if c.topic == COMMANDS]
-    assert [(node_tools.tick_from_stamp(s.header.stamp.sec, s.header.stamp.nanosec),
+    assert [(contract.tick_from_stamp(s.header.stamp.sec, s.header.stamp.nanosec),
              (*s.position, *s.velocity), s.effort[0]) for s in states] == \
         [(k, tuple(state), volt) for k, state, volt in expected_states]
     assert volts == expected_volts
@@ -175,15 +179,15 @@ def test_a_killed_recorder_leaves_a_bag_that_recover_completes(ros_launch, ros_n
     on_disk = len(client.states) + len(client.commands)
     client.drive(40, start=100)                        # the recorder is busy with these …
     assert recorder.stop(signal.SIGKILL) == -signal.SIGKILL          # … when it dies
-    with pytest.raises(bag.BagError, match="cut off"):
-        bag.BagReader(str(out))
-    flushed = bag.flushed_messages(str(out))           # the complete chunks
+    with pytest.raises(BagError, match="cut off"):
+        BagReader(str(out))
+    flushed = flushed_messages(str(out))           # the complete chunks
     assert len(flushed) >= on_disk
 
     tool = ros_launch("rl_agent", "recover", str(out), str(recovered), label="recover")
     assert tool.wait(DEFAULT_TIMEOUT) == 0, tool.output()
     assert f"{len(flushed)} messages on 2 topics recovered; source incomplete" in tool.stdout()
-    with bag.BagReader(str(recovered)) as reader:
+    with BagReader(str(recovered)) as reader:
         kept = list(reader.messages())
         assert reader.topics[STATES].type == "sensor_msgs/msg/JointState"
     assert [(m.topic, m.data) for m in kept] == [(m.topic, m.data) for m in flushed]
@@ -197,15 +201,15 @@ def test_a_killed_recorder_leaves_a_bag_that_recover_completes(ros_launch, ros_n
 def write_sim_bag(path, states=200, commands=40):
     """A bag like a recorded sim's: joint states every 2 ms of log time, some commands."""
     data = [CDR.pack(k, 0.001 * k, -3.0 + 0.01 * k, 0.1, -0.2, 1.0) for k in range(states)]
-    with bag.BagWriter(str(path)) as writer:
+    with BagWriter(str(path)) as writer:
         channel = writer.add_topic(STATES, "sensor_msgs/msg/JointState",
-                                   [bag.qos_profile(durability="transient_local")])
+                                   [qos_profile(durability="transient_local")])
         command_channel = writer.add_topic(COMMANDS, "std_msgs/msg/Float64",
-                                           [bag.qos_profile()])
+                                           [qos_profile()])
         for k, state in enumerate(data):
             writer.write(channel, state, 1_000_000_000 + 2_000_000 * k)
             if k < commands:
-                writer.write(command_channel, node_tools.pack_float64(k), 1_000_000_001 + k)
+                writer.write(command_channel, contract.pack_float64(k), 1_000_000_001 + k)
     return data
 
 
@@ -216,9 +220,9 @@ def test_replay_keeps_the_timing_and_plays_only_the_chosen_topics(ros_launch, ro
     sent = write_sim_bag(path)
     test = ros_node("replay_listener")
     states, commands = [], []
-    test.node.create_subscription(JointState, STATES, states.append, node_tools.STATE_QOS,
+    test.node.create_subscription(JointState, STATES, states.append, contract.STATE_QOS,
                                   raw=True)
-    test.node.create_subscription(Float64, COMMANDS, commands.append, node_tools.COMMAND_QOS,
+    test.node.create_subscription(Float64, COMMANDS, commands.append, contract.COMMAND_QOS,
                                   raw=True)
     replay = ros_launch("rl_agent", "replay", params={
         "bag": str(path), "rate": rate, "topics": f"[{STATES}]", "wait_for_subscribers": 1},

@@ -11,8 +11,9 @@ import time
 import numpy as np
 import pytest
 
-from rl_agent import report
-from rl_agent.run_dir import EPOCH_FIELDS, RunDir
+from rl_agent.analysis import report
+from rl_agent.metrics import EPOCH_FIELDS
+from rl_agent.run_dir import RunDir
 
 ROS2 = os.path.join(os.path.dirname(sys.executable), "ros2")
 

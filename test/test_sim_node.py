@@ -13,7 +13,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 
-from cartpole_sim import node_tools, physics, tasks
+from cartpole_sim import contract, physics, tasks
+from cartpole_sim.ros_common import params
 from conftest import DEFAULT_TIMEOUT
 
 SIM = ("cartpole_sim", "sim")
@@ -21,8 +22,8 @@ SIM = ("cartpole_sim", "sim")
 
 # --- the ROS-free parts (fast) ------------------------------------------------------------
 
-def test_sim_plant_steps_resets_and_sanitises_like_the_physics():
-    from cartpole_sim.sim_node import SimPlant
+def test_sim_plant_holds_resets_and_sanitises_like_the_physics():
+    from cartpole_sim.plant import SimPlant
     params = physics.cartpole_params("physical", "short")
     plant = SimPlant("physical", "short", "upright", seed=5, max_voltage=2.0)
     assert plant.state == (0.0, -math.pi, 0.0, 0.0) and plant.ticks == 0   # no draw yet
@@ -32,35 +33,41 @@ def test_sim_plant_steps_resets_and_sanitises_like_the_physics():
     assert [plant.command(v) for v in (3.0, -3.0, 1.25, math.nan, math.inf, -math.inf)] == \
         [2.0, -2.0, 1.25, 0.0, 0.0, 0.0]
     assert plant.refused == 3
-    expected = physics.cartpole_tick(*plant.state, 1.25, params)
-    assert plant.step(1.25) == expected and plant.ticks == 2
+    first = physics.cartpole_tick(*plant.state, 1.25, params)
+    second = physics.cartpole_tick(*first, 1.25, params)
+    emitted = []
+    plant.hold(1.25, 2, lambda *values: emitted.append(values))
+    assert emitted == [(2, *first, 1.25), (3, *second, 1.25)]
+    assert plant.state == second and plant.ticks == 3
+    plant.hold(0.0, 0, emitted.append)
+    assert plant.ticks == 3 and len(emitted) == 2
     plant.reseed(5)
     assert plant.reset() == physics.reset_state(np.random.default_rng(5), "upright", params)
 
 
 def test_stamps_are_exact_tick_counts():
     for k in (0, 1, 499, 500, 501, 10**9 + 7):
-        sec, nanosec = node_tools.stamp_from_tick(k)
+        sec, nanosec = contract.stamp_from_tick(k)
         assert (sec, nanosec) == (k // 500, (k % 500) * 2_000_000)
-        assert node_tools.tick_from_stamp(sec, nanosec) == k
+        assert contract.tick_from_stamp(sec, nanosec) == k
     with pytest.raises(ValueError):
-        node_tools.tick_from_stamp(1, 1_000_001)
+        contract.tick_from_stamp(1, 1_000_001)
 
 
 def test_joint_state_cdr_matches_rclpy_serialisation():
     from rclpy.serialization import deserialize_message, serialize_message
-    cdr = node_tools.JointStateCdr()
+    cdr = contract.JointStateCdr()
     values = (0.1, -3.0, 1e-300, -7.5, 4.25)
     data = cdr.pack(123_456, *values)
     msg = deserialize_message(data, JointState)
-    assert node_tools.joint_state_values(msg) == (123_456, values[:4], values[4])
+    assert contract.joint_state_values(msg) == (123_456, values[:4], values[4])
     assert list(msg.name) == ["cart", "pole"] and list(msg.effort) == [4.25, 0.0]
-    typed = node_tools.make_joint_state(123_456, values[:4], values[4])
+    typed = contract.make_joint_state(123_456, values[:4], values[4])
     assert cdr.unpack(serialize_message(typed)) == (123_456, values[:4], values[4])
     typed.header.frame_id = "track"                 # another layout: the slow path
     assert cdr.unpack(serialize_message(typed)) == (123_456, values[:4], values[4])
-    assert node_tools.unpack_float64(serialize_message(Float64(data=-2.5))) == -2.5
-    assert node_tools.pack_float64(-2.5) == serialize_message(Float64(data=-2.5))
+    assert contract.unpack_float64(serialize_message(Float64(data=-2.5))) == -2.5
+    assert contract.pack_float64(-2.5) == serialize_message(Float64(data=-2.5))
 
 
 def test_parameter_specs_name_the_parameter_the_value_and_the_valid_ones():
@@ -76,7 +83,7 @@ def test_parameter_specs_name_the_parameter_the_value_and_the_valid_ones():
             ("max_voltage", 0, "invalid value 0 (an integer)"),
             ("model", "foo", "valid values: quanser_v19, physical"),
             ("pole", None, "invalid value <unset> for parameter 'pole'")]:
-        with pytest.raises(node_tools.ParameterError, match=re.escape(text)):
+        with pytest.raises(params.ParameterError, match=re.escape(text)):
             specs[name].check(value)
 
 
@@ -92,9 +99,9 @@ class PlantClient:
         self.messages = []
         self.read = 0                      # messages[:read] have been consumed
         self.sub = node.create_subscription(JointState, f"{namespace}/joint_states",
-                                            self.messages.append, node_tools.STATE_QOS)
+                                            self.messages.append, contract.STATE_QOS)
         self.pub = node.create_publisher(Float64, f"{namespace}/cmd_voltage",
-                                         node_tools.COMMAND_QOS)
+                                         contract.COMMAND_QOS)
         self.reset_client = node.create_client(Trigger, f"{namespace}/reset")
         self.command_msg = Float64()
 
@@ -107,7 +114,7 @@ class PlantClient:
         named in the response; older transient-local history is skipped)."""
         response = self.rt.call(self.reset_client, Trigger.Request())
         assert response.success, response.message
-        k = node_tools.reset_tick(response.message)
+        k = contract.reset_tick(response.message)
 
         def first_state():
             while self.read < len(self.messages):
@@ -146,7 +153,7 @@ def check_message(msg):
     assert msg.header.frame_id == ""
     assert len(msg.position) == len(msg.velocity) == len(msg.effort) == 2
     assert msg.effort[1] == 0.0
-    return node_tools.joint_state_values(msg)
+    return contract.joint_state_values(msg)
 
 
 def clamp(voltage, limit):

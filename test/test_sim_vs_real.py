@@ -76,5 +76,5 @@ def test_data_location_follows_the_environment_variable(tmp_path, monkeypatch):
     assert sim_vs_real.data_file_location() == tmp_path / sim_vs_real.DATA_FILE
     assert sim_vs_real.find_data_file() is None
     monkeypatch.delenv(sim_vs_real.DATA_ENV_VAR)
-    assert sim_vs_real.data_file_location().parts[-3:] == ("shared", "data",
-                                                            sim_vs_real.DATA_FILE)
+    expected = ("shared", "data", sim_vs_real.DATA_FILE)
+    assert sim_vs_real.data_file_location().parts[-3:] == expected

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from cartpole_sim import physics, tasks
+from cartpole_sim import physics, plant, tasks
 
 UPRIGHT = math.pi
 
@@ -174,7 +174,7 @@ def test_scalar_and_batch_plant_paths_agree_bit_for_bit():
     """Up to SCALAR_PATH_MAX_ENVS plants step on Python floats, more on arrays: env i of
     a large env equals env i of a small one with the same seed."""
     small = tasks.VecTaskEnv("CartpoleSwingShort-v0", num_envs=2, seed=5)
-    large = tasks.VecTaskEnv("CartpoleSwingShort-v0", num_envs=tasks.SCALAR_PATH_MAX_ENVS + 3,
+    large = tasks.VecTaskEnv("CartpoleSwingShort-v0", num_envs=plant.SCALAR_PATH_MAX_ENVS + 3,
                              seed=5)
     np.testing.assert_array_equal(small.reset(), large.reset()[:2])
     rng = np.random.default_rng(0)

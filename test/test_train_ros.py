@@ -111,7 +111,7 @@ def test_system_command_trains_and_leaves_nothing_behind(ros_launch, tmp_path):
     assert "epoch 2/2" in system.stdout() and "system: finished with exit code 0" in system.stdout()
     assert len(_metrics(tmp_path / "sys")) == 2
     assert _system_children() == []
-    from rl_agent.report import load_run          # the recorded bag holds the same epochs
+    from rl_agent.analysis.report import load_run          # the recorded bag holds the same epochs
     bag = tmp_path / "sys" / "bags" / "session-1.mcap"
     assert [r["return_mean"] for r in load_run(str(bag)).rows] == \
         [r["return_mean"] for r in _metrics(tmp_path / "sys")]

@@ -4,9 +4,9 @@ Actor μ(s|θ^μ) with a tanh output in [-1, 1], scaled linearly to ``action_spa
 (the task env then clips to its ±5 V); critic Q(s, a|θ^Q) on the state and the
 normalised action; target copies μ', Q' dragged behind by soft updates with
 τ = ``target_network_update_factor`` after every update; Ornstein–Uhlenbeck exploration
-(eq. 3.20, :class:`rl_agent.noise.OrnsteinUhlenbeck`, one process per plant, restarted at
+(eq. 3.20, :class:`rl_agent.algorithms.noise.OrnsteinUhlenbeck`, one process per plant, restarted at
 each episode) added in the normalised units and clipped to [-1, 1]. Updates every
-``steps_between_updates`` agent steps (counting: rl_agent/off_policy.py);
+``steps_between_updates`` agent steps (counting: off_policy.py);
 ``steps_between_frozen_network_updates`` has no effect here (soft updates only).
 """
 import copy
@@ -15,10 +15,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from intrinsic_reward.nets import FusedAdam
-from rl_agent.networks import mlp
-from rl_agent.noise import OrnsteinUhlenbeck
-from rl_agent.off_policy import OffPolicyAgent
+from intrinsic_reward.nets import mlp
+from intrinsic_reward.optim import FusedAdam
+from rl_agent.algorithms.noise import OrnsteinUhlenbeck
+from rl_agent.algorithms.off_policy import OffPolicyAgent
 
 
 def ddpg_target(rewards, next_q_target, terminated, gamma):

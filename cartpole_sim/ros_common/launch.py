@@ -2,8 +2,9 @@
 
 Children run in their own session, so a terminal's Ctrl-C reaches only the supervisor,
 which then stops every child in order: SIGINT, then SIGTERM, then SIGKILL, each after a
-grace period; a supervisor killed outright takes its children with it (SIGTERM). A child killed with SIGKILL leaves Fast DDS shared-memory segments, which
-are cleaned up afterwards.
+grace period; a supervisor killed outright takes its children with it (SIGTERM). A
+child killed with SIGKILL leaves Fast DDS shared-memory segments, which are cleaned up
+afterwards.
 """
 import ctypes
 import os

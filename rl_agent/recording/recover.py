@@ -8,8 +8,9 @@ and rosbag2's reindex do). A complete bag is copied. OUT must not exist. No ROS 
 """
 import sys
 
-from cartpole_sim.node_tools import fail
-from rl_agent import bag
+from cartpole_sim.ros_common.process import fail
+from rl_agent.recording.format import BagError
+from rl_agent.recording.salvage import recover
 
 USAGE = "usage: ros2 run rl_agent recover IN.mcap OUT.mcap"
 
@@ -23,8 +24,8 @@ def main(argv=None):
         return fail("recover", f"expected 2 arguments IN OUT, got {len(argv)} ({USAGE})")
     source, destination = argv
     try:
-        report = bag.recover(source, destination)
-    except bag.BagError as error:
+        report = recover(source, destination)
+    except BagError as error:
         return fail("recover", str(error), 1)
     except OSError as error:
         return fail("recover", f"{error.filename or destination}: {error.strerror}", 1)

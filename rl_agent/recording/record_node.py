@@ -11,7 +11,7 @@ chunk); ``metadata`` (a JSON/YAML file, e.g. a run's ``run.json``, whose content
 into the bag's ``quanser_im.run`` metadata record: read at start, or as soon as it
 appears, since a train node writes it after it started).
 
-Behaviour (the bag format is :mod:`rl_agent.bag`'s):
+Behaviour (the bag format is :mod:`rl_agent.recording.format`'s):
 
 - The ROS graph is looked at every 0.1 s: a new topic the selection takes is subscribed
   at once (new ones keep being picked up), raw, so the CDR bytes are stored as
@@ -26,18 +26,16 @@ Behaviour (the bag format is :mod:`rl_agent.bag`'s):
 - Log time = the time the message reached the recorder (system clock); publish time =
   ``header.stamp`` for types that start with a Header (plant time for joint_states),
   else the log time (the executor used here hands over no source timestamp).
-- A chunk is on disk (fsynced) at most :data:`rl_agent.bag.FLUSH_PERIOD_SEC` after its
-  first message: a SIGKILL loses at most that much, and ``ros2 run rl_agent recover``
-  completes the cut-off file. SIGINT/SIGTERM first write the backlog of messages DDS
-  already delivered (until none came for 0.2 s; a second SIGINT/SIGTERM, as a
-  supervisor's escalation sends, stops that at once), then close the bag with its
-  summary.
-- The metric field names of ``<agent>/metrics/epoch`` (``rl_agent.metrics.EPOCH_FIELDS``)
-  are written into the ``quanser_im`` metadata record.
+- A chunk is on disk (fsynced) at most ``rl_agent.recording.writer.FLUSH_PERIOD_SEC``
+  after its first message: a SIGKILL loses at most that much, and
+  ``ros2 run rl_agent recover`` completes the cut-off file. SIGINT/SIGTERM first write
+  the backlog of messages DDS already delivered (until none came for 0.2 s; a second
+  SIGINT/SIGTERM, as a supervisor's escalation sends, stops that at once), then close
+  the bag with its summary.
+- The metric field names of ``<agent>/metrics/epoch``
+  (``rl_agent.metrics.EPOCH_FIELDS``) are written into the ``quanser_im`` metadata record.
 """
 import datetime
-import importlib
-import importlib.util
 import os
 import signal
 import sys
@@ -45,21 +43,26 @@ import tempfile
 import threading
 import time
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
-from cartpole_sim import node_tools
-from cartpole_sim.launch import ros2_command
-from cartpole_sim.node_tools import ParameterError, ParamSpec, StartupError
-from rl_agent import bag
+from cartpole_sim.ros_common.params import (ParameterError, ParamSpec, StartupError,
+                                            declare_parameters, parameter_help,
+                                            unknown_parameter_overrides)
+from cartpole_sim.ros_common.process import make_executor, run_node
 from rl_agent.metrics import EPOCH_FIELDS
+from rl_agent.recording.definitions import header_stamp_ns, starts_with_header
+from rl_agent.recording.format import BagError, qos_profile
+from rl_agent.recording.run_metadata import (load_metadata_file, write_epoch_fields,
+                                             write_run_metadata)
+from rl_agent.recording.topics import TopicFilter, adapted_qos, declare_topics, message_class
+from rl_agent.recording.writer import COMPRESSIONS, BagWriter
 
 DISCOVERY_PERIOD_SEC = 0.1        # how often the graph is looked at for new topics
 FLUSH_CHECK_PERIOD_SEC = 0.1      # how often the open chunk's age is checked
 METADATA_POLL_PERIOD_SEC = 1.0    # how often a metadata file that is not there yet is looked for
-RECORD_QOS_DEPTH = 100_000        # subscription depth: a backlog of ~15 s of lockstep traffic
 DRAIN_IDLE_SEC = 0.2              # on stop: nothing new for this long = the backlog is written
+RECORD_QOS_DEPTH = 100_000        # subscription depth: a backlog of ~15 s of lockstep traffic
 DRAIN_TIMEOUT_SEC = 60.0          # on stop: at most this long (a second signal ends it sooner)
 
 PARAMETERS = (
@@ -68,7 +71,7 @@ PARAMETERS = (
                           "default record_<date>-<time>.mcap"),
     ParamSpec("regex", "", str, read_only=True,
               description="also record the topics this regular expression fully matches"),
-    ParamSpec("compression", "none", str, choices=tuple(bag.COMPRESSIONS), read_only=True,
+    ParamSpec("compression", "none", str, choices=tuple(COMPRESSIONS), read_only=True,
               description="chunk compression"),
     ParamSpec("metadata", "", str, read_only=True,
               description="JSON/YAML file whose content goes into the bag's metadata "
@@ -78,18 +81,9 @@ TOPICS_HELP = ("  topics         topic names, a string array or comma-separated 
                "  {:14} with regex empty too: every topic that is not hidden".format(""))
 
 
-def message_class(type_name):
-    """The Python class of a message type ``pkg/msg/Type``; ImportError if not installed."""
-    package, _, name = type_name.rpartition("/")
-    try:
-        return getattr(importlib.import_module(package.replace("/", ".")), name)
-    except (ImportError, AttributeError, ValueError):
-        raise ImportError(f"message type {type_name} is not installed") from None
-
-
 def offered_qos(profile):
     """rosbag2's dict of an rclpy QoSProfile (a publisher's offer)."""
-    return bag.qos_profile(
+    return qos_profile(
         profile.history.name.lower(), profile.depth, profile.reliability.name.lower(),
         profile.durability.name.lower(), profile.deadline.nanoseconds,
         profile.lifespan.nanoseconds, profile.liveliness.name.lower(),
@@ -100,23 +94,10 @@ def offered_qos(profile):
 def subscription_qos(offers):
     """Reliable unless a publisher is best effort, transient-local when all publishers
     are (rosbag2's adaptation), keep-last :data:`RECORD_QOS_DEPTH`."""
-    best_effort = any(o.reliability == ReliabilityPolicy.BEST_EFFORT for o in offers)
-    transient = bool(offers) and all(o.durability == DurabilityPolicy.TRANSIENT_LOCAL
-                                     for o in offers)
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=RECORD_QOS_DEPTH,
-        reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE)
-
-
-def declare_topics(node):
-    """The ``topics`` parameter (a string array or a comma-separated string) as names."""
-    value = node.declare_parameter("topics", "", ParameterDescriptor(
-        dynamic_typing=True, read_only=True, description="topic names")).value
-    if not isinstance(value, (str, list)) or not all(isinstance(v, str) for v in value):
-        raise ParameterError(f"invalid value {value!r} for parameter 'topics'; valid values: "
-                             "topic names, a string array or comma-separated")
-    return bag.parse_topic_list(value)
+    return adapted_qos(
+        any(o.reliability == ReliabilityPolicy.BEST_EFFORT for o in offers),
+        bool(offers) and all(o.durability == DurabilityPolicy.TRANSIENT_LOCAL for o in offers),
+        RECORD_QOS_DEPTH)
 
 
 class RecordedTopic:
@@ -129,7 +110,8 @@ class RecordedTopic:
 
 
 class RecordNode(Node):
-    """The ROS adapter that feeds subscribed topics into a :class:`rl_agent.bag.BagWriter`."""
+    """The ROS adapter that feeds subscribed topics into a
+    :class:`rl_agent.recording.writer.BagWriter`."""
 
     def __init__(self, **node_kwargs):
         super().__init__("recorder", **node_kwargs)
@@ -141,13 +123,13 @@ class RecordNode(Node):
             raise
 
     def _setup(self):
-        values = node_tools.declare_parameters(self, PARAMETERS)
+        values = declare_parameters(self, PARAMETERS)
         names = declare_topics(self)
-        for name in node_tools.unknown_parameter_overrides(
+        for name in unknown_parameter_overrides(
                 self, PARAMETERS + (ParamSpec("topics", "", str),)):
             self.get_logger().warning(f"unknown parameter '{name}' ignored")
         try:
-            self.selection = bag.TopicFilter(names, values["regex"])
+            self.selection = TopicFilter(names, values["regex"])
         except ValueError as error:
             raise ParameterError(f"invalid value for parameter 'regex': {error}") from None
         out = values["out"] or datetime.datetime.now().strftime(
@@ -157,12 +139,12 @@ class RecordNode(Node):
         if os.path.dirname(out):
             os.makedirs(os.path.dirname(out), exist_ok=True)
         try:
-            self.writer = bag.BagWriter(out, compression=values["compression"])
-        except bag.BagError as error:
+            self.writer = BagWriter(out, compression=values["compression"])
+        except BagError as error:
             raise StartupError(f"parameter 'out': {error}") from None
-        bag.write_epoch_fields(self.writer, EPOCH_FIELDS)
+        write_epoch_fields(self.writer, EPOCH_FIELDS)
         if run_description is not None:
-            bag.write_run_metadata(self.writer, self.metadata_path, run_description)
+            write_run_metadata(self.writer, self.metadata_path, run_description)
         elif self.metadata_path:
             self._metadata_timer = self.create_timer(METADATA_POLL_PERIOD_SEC,
                                                      self._poll_metadata_file)
@@ -180,8 +162,8 @@ class RecordNode(Node):
         if not os.path.exists(self.metadata_path):
             return None
         try:
-            return bag.load_metadata_file(self.metadata_path)
-        except bag.BagError as error:
+            return load_metadata_file(self.metadata_path)
+        except BagError as error:
             raise StartupError(f"parameter 'metadata': {error}") from None
 
     def _poll_metadata_file(self):
@@ -191,7 +173,7 @@ class RecordNode(Node):
             self.get_logger().warning(f"{error}; trying again", throttle_duration_sec=10.0)
             return
         if content is not None:
-            bag.write_run_metadata(self.writer, self.metadata_path, content)
+            write_run_metadata(self.writer, self.metadata_path, content)
             self.destroy_timer(self._metadata_timer)
             self._metadata_timer = None
             self.get_logger().info(f"metadata from {self.metadata_path} written")
@@ -217,7 +199,7 @@ class RecordNode(Node):
             return
         topic = self._topics[name] = RecordedTopic(name, type_name)
         write, now, register = self.writer.write, time.time_ns, self._register
-        stamp = bag.header_stamp_ns if bag.starts_with_header(type_name) else None
+        stamp = header_stamp_ns if starts_with_header(type_name) else None
 
         def on_message(data):
             channel = topic.channel or register(topic)
@@ -247,7 +229,7 @@ class RecordNode(Node):
                     for s in (signal.SIGINT, signal.SIGTERM)}
         # A wait-set executor: it sees messages that arrived before it was made (the
         # events executor only hears of new ones).
-        executor = node_tools.make_executor(context=self.context, kind="single")
+        executor = make_executor(context=self.context, kind="single")
         executor.add_node(self)
         try:
             start = last_change = time.monotonic()
@@ -287,25 +269,11 @@ class RecordNode(Node):
         return super().destroy_node()
 
 
-def recorder_command(out, topics=None, regex=None, metadata=None, compression="none"):
-    """argv of ``ros2 run rl_agent record`` writing ``out``: ``topics`` (names; None for
-    all), ``regex``, ``metadata`` (a JSON/YAML file, e.g. the run's run.json), compression."""
-    parameters = {"out": out, "compression": compression}
-    if topics:
-        parameters["topics"] = ",".join(topics)
-    if regex:
-        parameters["regex"] = regex
-    if metadata:
-        parameters["metadata"] = metadata
-    return ros2_command("rl_agent", "record", "--ros-args",
-                        *[arg for k, v in parameters.items() for arg in ("-p", f"{k}:={v}")])
-
-
 USAGE = f"""usage: ros2 run rl_agent record [--ros-args -p out:=run.mcap [-p NAME:=VALUE]...]
 
 Records topics into a rosbag2-compatible MCAP bag; Ctrl-C closes it.
 parameters:
-{node_tools.parameter_help(PARAMETERS)}
+{parameter_help(PARAMETERS)}
 {TOPICS_HELP}"""
 
 
@@ -347,7 +315,7 @@ def use_deep_reader_profile():
 
 def main(args=None):
     use_deep_reader_profile()
-    return node_tools.run_node(RecordNode, program="record", args=args, usage=USAGE)
+    return run_node(RecordNode, program="record", args=args, usage=USAGE)
 
 
 if __name__ == "__main__":

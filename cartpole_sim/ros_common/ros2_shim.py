@@ -9,7 +9,7 @@ import os
 import shlex
 import sys
 
-from cartpole_sim import ensure_ament_prefix_path
+from cartpole_sim.ros_common.ament import ensure_ament_prefix_path
 
 USAGE = "usage: ros2 run [--prefix PREFIX] <package> <executable> [argv ...]"
 

@@ -1,7 +1,7 @@
 """Proximal Policy Optimization, clipped variant (thesis §3.2.4, eq. 3.18), no ROS."""
 import torch
 
-from rl_agent.on_policy import OnPolicyAgent
+from rl_agent.algorithms.on_policy import OnPolicyAgent
 
 
 def clipped_surrogate(ratio, advantages, eps):
@@ -35,6 +35,10 @@ class PPO(OnPolicyAgent):
                 self.policy_optimizer.step()
                 clipped += float(((ratio - 1.0).abs() > cfg["eps_ppo"]).float().sum())
         with torch.no_grad():
+            # KL(π_old ‖ π_new) ≈ mean over the batch of log π_old(a|s) − log π_new(a|s):
+            # the actions were drawn from π_old, so this is an unbiased Monte-Carlo estimate
+            # (it can come out slightly negative for tiny steps). Reported only; PPO's
+            # clip (eq. 3.18), not a KL bound, limits the step.
             approx_kl = float((old_log_probs - self.policy.log_prob(obs, actions)).mean())
         return {"kl": approx_kl, "clip_fraction": clipped / (n * cfg["policy_epochs"])}
 

@@ -29,9 +29,9 @@ import time
 import yaml
 
 from cartpole_sim import tasks
-from cartpole_sim.launch import ros2_command, start_child
+from cartpole_sim.ros_common.launch import ros2_command, start_child
 from rl_agent import config as configs
-from rl_agent.report import load_run, write_report
+from rl_agent.analysis.report import load_run, write_report
 from rl_agent.run_dir import RunDir
 
 GRID_KEYS = {"out": str, "algorithms": list, "intrinsic": list, "tasks": list, "seeds": list,

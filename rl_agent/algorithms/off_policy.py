@@ -24,7 +24,7 @@ import time
 import numpy as np
 import torch
 
-from rl_agent.replay_buffer import ReplayBuffer
+from rl_agent.algorithms.replay_buffer import ReplayBuffer
 from rl_agent.trainer import EpochResult
 
 
@@ -41,7 +41,7 @@ class OffPolicyAgent:
                                    action_dtype)
         self.steps = 0                        # agent steps stored, over all plants
         self.updates = 0                      # gradient updates made
-        self._intrinsic_figures = []          # (mean r_im, C) per update of this epoch
+        self._intrinsic_statistics = []       # (mean r_im, C) per update of this epoch
 
     # -- what an algorithm provides ---------------------------------------------------------
     def explore(self, obs):
@@ -57,7 +57,7 @@ class OffPolicyAgent:
         raise NotImplementedError
 
     def update(self, batch, rewards):
-        """One update from a sampled batch and its rewards; returns figures {name: float}."""
+        """One update from a sampled batch and its rewards; returns statistics {name: float}."""
         raise NotImplementedError
 
     def start_episodes(self, mask):
@@ -69,7 +69,7 @@ class OffPolicyAgent:
     def after_step(self):
         """Called once per counted step, after that step's update (if any)."""
 
-    def epoch_figures(self):
+    def epoch_statistics(self):
         return {}
 
     def modules(self):
@@ -88,7 +88,7 @@ class OffPolicyAgent:
             return batch.rewards
         r_im, r_aug, scale = self.intrinsic.augment(
             batch.obs, self.applied_actions(batch.actions), batch.next_obs, batch.rewards)
-        self._intrinsic_figures.append((float(np.mean(r_im)), float(scale)))
+        self._intrinsic_statistics.append((float(np.mean(r_im)), float(scale)))
         return torch.as_tensor(r_aug, dtype=torch.float32)
 
     def run_epoch(self, env):
@@ -98,7 +98,7 @@ class OffPolicyAgent:
         self.start_episodes(active.copy())
         returns, shadow, lengths = np.zeros(n), np.zeros(n), np.zeros(n, dtype=np.int64)
         sample_time = update_time = intrinsic_time = 0.0
-        figures, self._intrinsic_figures = [], []
+        statistics, self._intrinsic_statistics = [], []
         while active.any():
             start = time.perf_counter()
             stored, voltages = self.explore(obs)
@@ -113,17 +113,17 @@ class OffPolicyAgent:
             obs = np.where(active[:, None], next_obs, obs)    # idle plants keep their last obs
             learn_start = time.perf_counter()
             sample_time += learn_start - start
-            intrinsic_time += self.learn(len(rows), figures)
+            intrinsic_time += self.learn(len(rows), statistics)
             update_time += time.perf_counter() - learn_start
         result = EpochResult(returns, shadow, lengths, int(lengths.sum()), sample_time,
                              update_time - intrinsic_time, intrinsic_time,
-                             self._figures(figures))
+                             self._statistics(statistics))
         self.episodes_finished(n)
         return result
 
-    def learn(self, new_steps, figures):
+    def learn(self, new_steps, statistics):
         """Advance the counter by ``new_steps``, updating at every multiple of
-        ``steps_between_updates``; appends each update's figures; returns the time spent in
+        ``steps_between_updates``; appends each update's statistics; returns the time spent in
         :meth:`update_rewards`."""
         cfg = self.config
         intrinsic = 0.0
@@ -135,20 +135,20 @@ class OffPolicyAgent:
                 start = time.perf_counter()
                 rewards = self.update_rewards(batch)
                 intrinsic += time.perf_counter() - start
-                figures.append(self.update(batch, rewards))
+                statistics.append(self.update(batch, rewards))
                 self.updates += 1
             self.after_step()
         return intrinsic
 
-    def _figures(self, per_update):
-        """Epoch figures: means of the update figures (left out when there was no update),
+    def _statistics(self, per_update):
+        """Epoch statistics: means of the update statistics (left out when there was no update),
         the update count, the buffer fill and the algorithm's own."""
         out = {"updates": float(len(per_update)), "buffer_size": float(len(self.buffer))}
         for key in (per_update[0] if per_update else {}):
             out[key] = float(np.mean([f[key] for f in per_update]))
-        if self._intrinsic_figures:
-            out["r_im_mean"], out["intrinsic_scale"] = np.mean(self._intrinsic_figures, axis=0)
-        out.update(self.epoch_figures())
+        if self._intrinsic_statistics:
+            out["r_im_mean"], out["intrinsic_scale"] = np.mean(self._intrinsic_statistics, axis=0)
+        out.update(self.epoch_statistics())
         return {k: float(v) for k, v in out.items()}
 
     # -- checkpoints: plain tensors only (torch.load(..., weights_only=True)) -------------------

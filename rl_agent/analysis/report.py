@@ -70,7 +70,8 @@ def load_run(path):
     """A run from a run directory (run.json + metrics.jsonl) or a bag written by the
     recorder (its epoch-metrics topic and run metadata)."""
     if path.endswith(".mcap"):
-        from rl_agent.bag import BagError, read_run_metrics
+        from rl_agent.recording.format import BagError
+        from rl_agent.recording.run_metadata import read_run_metrics
         try:
             description, rows = read_run_metrics(path)
         except BagError as error:
@@ -165,8 +166,8 @@ def milestone_row(condition, runs):
 
 def _per_seed(values):
     found = [v for v in values if v is not None]
-    return f"{len(found)}/{len(values)}: " + ", ".join("–" if v is None else str(v)
-                                                      for v in values)
+    shown = ", ".join("–" if v is None else str(v) for v in values)
+    return f"{len(found)}/{len(values)}: {shown}"
 
 
 def milestone_table(rows, sparse):

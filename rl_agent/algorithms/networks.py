@@ -1,8 +1,9 @@
-"""Networks shared by the algorithms: MLPs, the Gaussian policy, value functions (no ROS)."""
+"""The on-policy algorithms' networks: the Gaussian policy, value functions, flat
+parameter vectors (no ROS). MLPs come from ``intrinsic_reward.nets``."""
 import torch
 from torch import nn
 
-from intrinsic_reward.nets import ACTIVATIONS, gaussian_log_prob, mlp  # noqa: F401  (re-exported)
+from intrinsic_reward.nets import gaussian_log_prob, mlp
 
 
 class GaussianPolicy(nn.Module):

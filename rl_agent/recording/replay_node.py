@@ -21,12 +21,13 @@ empty, corrupt or cut-off bag, or a selection with no messages, is one line on s
 import time
 
 from rclpy.duration import Duration
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import ReliabilityPolicy
 
-from cartpole_sim.job import JobError, run_job
-from cartpole_sim.node_tools import ParameterError, ParamSpec, declare_parameters
-from rl_agent import bag
-from rl_agent.record_node import declare_topics, message_class
+from cartpole_sim.ros_common.params import ParameterError, ParamSpec, declare_parameters
+from cartpole_sim.ros_common.process import JobError, run_job
+from rl_agent.recording.format import MESSAGE_ENCODING, BagError
+from rl_agent.recording.reader import BagReader
+from rl_agent.recording.topics import TopicFilter, adapted_qos, declare_topics, message_class
 
 REPLAY_QOS_DEPTH = 1000
 ACK_BATCH = 200                  # messages per topic between waits for acknowledgements
@@ -46,12 +47,10 @@ PARAMETERS = (
 def publisher_qos(offers):
     """Reliable unless a recorded publisher was best effort, transient-local when all
     were; keep-last :data:`REPLAY_QOS_DEPTH`."""
-    best_effort = any(o.get("reliability") == "best_effort" for o in offers)
-    transient = bool(offers) and all(o.get("durability") == "transient_local" for o in offers)
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=REPLAY_QOS_DEPTH,
-        reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE)
+    return adapted_qos(
+        any(o.get("reliability") == "best_effort" for o in offers),
+        bool(offers) and all(o.get("durability") == "transient_local" for o in offers),
+        REPLAY_QOS_DEPTH)
 
 
 def paced(messages, rate, clock=time.monotonic, sleep=time.sleep):
@@ -69,7 +68,8 @@ def paced(messages, rate, clock=time.monotonic, sleep=time.sleep):
 
 
 class Player:
-    """Publishers for the selected topics of an open :class:`rl_agent.bag.BagReader`."""
+    """Publishers for the selected topics of an open
+    :class:`rl_agent.recording.reader.BagReader`."""
 
     def __init__(self, node, reader, selection, timeout):
         self.node, self.reader, self.timeout = node, reader, Duration(seconds=timeout)
@@ -79,7 +79,7 @@ class Player:
                            f"{_topic_list(reader)})")
         self.publishers, self.reliable = {}, {}
         for topic in self.topics:
-            if topic.message_encoding != bag.MESSAGE_ENCODING:
+            if topic.message_encoding != MESSAGE_ENCODING:
                 node.get_logger().warning(f"not playing {topic.name}: its encoding is "
                                           f"{topic.message_encoding!r}, not cdr")
                 continue
@@ -134,12 +134,12 @@ def replay(node, executor):
         raise ParameterError("parameter 'bag' is required: the bag to play, "
                              "e.g. -p bag:=run.mcap")
     try:
-        selection = bag.TopicFilter(names, params["regex"])
+        selection = TopicFilter(names, params["regex"])
     except ValueError as error:
         raise ParameterError(f"invalid value for parameter 'regex': {error}") from None
     try:
-        reader = bag.BagReader(params["bag"])
-    except bag.BagError as error:
+        reader = BagReader(params["bag"])
+    except BagError as error:
         raise JobError(str(error)) from None
     with reader:
         player = Player(node, reader, selection, params["timeout"])
@@ -150,7 +150,7 @@ def replay(node, executor):
         start = time.monotonic()
         try:
             count = player.play(rate)
-        except bag.BagError as error:
+        except BagError as error:
             raise JobError(str(error)) from None
         print(f"replay: {count} messages on {len(player.publishers)} topics in "
               f"{time.monotonic() - start:.3f} s", flush=True)

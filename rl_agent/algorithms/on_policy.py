@@ -10,9 +10,10 @@ import time
 import numpy as np
 import torch
 
-from rl_agent.advantages import gae
-from rl_agent.networks import GaussianPolicy, ValueFunction, gaussian_log_prob
-from rl_agent.rollout import collect_episodes
+from rl_agent.algorithms.advantages import gae
+from intrinsic_reward.nets import gaussian_log_prob
+from rl_agent.algorithms.networks import GaussianPolicy, ValueFunction
+from rl_agent.algorithms.rollout import collect_episodes
 from rl_agent.trainer import EpochResult
 
 
@@ -95,18 +96,19 @@ class OnPolicyAgent:
         start = time.perf_counter()
         rollout = collect_episodes(env, self.act, self.config["episodes_per_update"])
         collected = time.perf_counter()
-        intrinsic, figures = None, {}
+        intrinsic, statistics = None, {}
         if self.intrinsic is not None:       # one request per rollout
             intrinsic = self.intrinsic.augment(rollout.obs, rollout.actions, rollout.next_obs,
                                                rollout.rewards)
-            figures = {"r_im_mean": float(np.mean(intrinsic[0])), "intrinsic_scale": intrinsic[2]}
+            statistics = {"r_im_mean": float(np.mean(intrinsic[0])),
+                          "intrinsic_scale": intrinsic[2]}
         augmented = time.perf_counter()
-        figures.update(self.update(rollout, intrinsic))
+        statistics.update(self.update(rollout, intrinsic))
         return EpochResult(rollout.episode_returns, rollout.episode_shadow_returns,
                            rollout.episode_lengths, rollout.samples,
                            sample_time=collected - start,
                            update_time=time.perf_counter() - augmented,
-                           intrinsic_time=augmented - collected, figures=figures)
+                           intrinsic_time=augmented - collected, statistics=statistics)
 
     # -- learning -------------------------------------------------------------------------
     def advantages(self, rollout, intrinsic=None):
@@ -124,20 +126,24 @@ class OnPolicyAgent:
         return adv_ex + scale * adv_im, [(self.value, returns_ex), (self.value_im, returns_im)]
 
     def update(self, rollout, intrinsic=None):
-        """One epoch's update from a rollout; returns the update's figures."""
+        """One epoch's update from a rollout; returns the update's statistics."""
         advantages, targets = self.advantages(rollout, intrinsic)
         obs = torch.as_tensor(rollout.obs, dtype=torch.float32)
         actions = torch.as_tensor(rollout.actions, dtype=torch.float32)
         old_log_probs = torch.as_tensor(rollout.log_probs, dtype=torch.float32)
+        # Â ← (Â − mean Â) / (std Â + 1e-8) over the whole epoch's batch, once, before any
+        # policy step: every PPO mini-batch and every TRPO line-search step sees the same
+        # advantages, and the step size does not depend on the reward's scale (R_aug's
+        # included). Not per mini-batch, which would give each its own zero mean.
         normalised = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
-        figures = self.update_policy(obs, actions, old_log_probs,
-                                     torch.as_tensor(normalised, dtype=torch.float32))
+        statistics = self.update_policy(obs, actions, old_log_probs,
+                                        torch.as_tensor(normalised, dtype=torch.float32))
         losses = [learner.fit(obs, returns) for learner, returns in targets]
-        figures["value_loss"] = losses[0]
+        statistics["value_loss"] = losses[0]
         if len(losses) > 1:
-            figures["value_loss_im"] = losses[1]
-        figures["policy_std"] = float(torch.exp(self.policy.log_std.detach()).mean())
-        return figures
+            statistics["value_loss_im"] = losses[1]
+        statistics["policy_std"] = float(torch.exp(self.policy.log_std.detach()).mean())
+        return statistics
 
     def update_policy(self, obs, actions, old_log_probs, advantages):
         raise NotImplementedError

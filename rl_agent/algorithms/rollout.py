@@ -12,7 +12,7 @@ import numpy as np
 
 @dataclass
 class Rollout:
-    """Transitions of whole episodes, concatenated, plus per-episode figures."""
+    """Transitions of whole episodes, concatenated, plus per-episode statistics."""
 
     obs: np.ndarray            # (T, obs)
     actions: np.ndarray        # (T, act), as sampled (before clipping)

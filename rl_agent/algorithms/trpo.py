@@ -3,8 +3,9 @@ import math
 
 import torch
 
-from rl_agent.networks import flat_grad, flat_parameters, gaussian_kl, set_flat_parameters
-from rl_agent.on_policy import OnPolicyAgent
+from rl_agent.algorithms.networks import (flat_grad, flat_parameters, gaussian_kl,
+                                          set_flat_parameters)
+from rl_agent.algorithms.on_policy import OnPolicyAgent
 
 
 def conjugate_gradient(matrix_vector_product, b, iterations, tolerance=1e-10):

@@ -1,19 +1,19 @@
 """Deep Q-networks (thesis §3.2.1, eq. 3.6), no ROS.
 
 Q(s, ·; θ) over the config's discrete voltages (``actions``), ε-greedy exploration
-(eq. 3.19, :class:`rl_agent.noise.EpsilonGreedy`), a frozen target network Q̂(·; θ⁻)
+(eq. 3.19, :class:`rl_agent.algorithms.noise.EpsilonGreedy`), a frozen target network Q̂(·; θ⁻)
 copied from Q every ``steps_between_frozen_network_updates`` agent steps, Adam on the
-``criterion`` loss every ``steps_between_updates`` steps (counting: rl_agent/off_policy.py).
+``criterion`` loss every ``steps_between_updates`` steps (counting: off_policy.py).
 """
 import copy
 
 import numpy as np
 import torch
 
-from intrinsic_reward.nets import FusedAdam
-from rl_agent.networks import mlp
-from rl_agent.noise import EpsilonGreedy
-from rl_agent.off_policy import OffPolicyAgent
+from intrinsic_reward.nets import mlp
+from intrinsic_reward.optim import FusedAdam
+from rl_agent.algorithms.noise import EpsilonGreedy
+from rl_agent.algorithms.off_policy import OffPolicyAgent
 
 
 def dqn_target(rewards, next_q_target, terminated, gamma, next_q_online=None):
@@ -89,7 +89,7 @@ class DQN(OffPolicyAgent):
     def episodes_finished(self, count):
         self.exploration.episodes_finished(count)
 
-    def epoch_figures(self):
+    def epoch_statistics(self):
         return {"epsilon": self.exploration.epsilon}
 
     def modules(self):

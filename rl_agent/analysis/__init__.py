@@ -1,0 +1,1 @@
+"""Analysis: reports from run directories and bags, experiment grids."""
