@@ -10,7 +10,7 @@
   it; the hardware bridge mirrors it in front of the robot.
 """
 import math
-from typing import Optional, Protocol, Sequence
+from typing import Optional, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
@@ -19,6 +19,7 @@ from cartpole_sim import physics
 SCALAR_PATH_MAX_ENVS = 8   # up to this many in-process plants step on Python floats
 
 
+@runtime_checkable
 class VecPlant(Protocol):
     """N cart-poles driven together by a task env."""
 

@@ -89,65 +89,63 @@ class SimNode(Node):
     def __init__(self, **node_kwargs):
         super().__init__("sim", namespace="/cartpole", **node_kwargs)
         try:
-            self._setup()
+            namespace_spec = ParamSpec(
+                "namespace", self.get_namespace(), str, read_only=True,
+                description="topic prefix of joint_states, cmd_voltage, reset")
+            values = declare_parameters(self, PARAMETERS)
+            raw_namespace = declare_parameters(self, [namespace_spec])["namespace"]
+            try:
+                self.plant_namespace = normalise_namespace(raw_namespace)
+            except ValueError as rule:
+                raise ParameterError(
+                    f"invalid value {raw_namespace!r} for parameter 'namespace'; "
+                    f"valid values: {rule}") from None
+            for name in unknown_parameter_overrides(self, PARAMETERS + (namespace_spec,)):
+                self.get_logger().warning(
+                    f"unknown parameter '{name}' ignored; known: "
+                    f"{', '.join(s.name for s in PARAMETERS + (namespace_spec,))}")
+            self.mode = values["mode"]
+            self.hold_steps = values["hold_steps"]
+            self.plant = SimPlant(values["model"], values["pole"], values["initial_state"],
+                                  values["seed"], values["max_voltage"])
+            self._held_command = 0.0          # realtime: last valid command, before clamping
+            self._voltage = 0.0               # realtime: the voltage applied each tick
+            self._pending_first_states = []   # (k, state) published after a reset's response
+            self._bad_publishers = set()
+            self._last_warning = {}
+            self._pack = contract.JointStateCdr().pack
+
+            ns = self.plant_namespace
+            self.state_topic = topic_name(ns, contract.JOINT_STATES_TOPIC)
+            self.command_topic = topic_name(ns, contract.CMD_VOLTAGE_TOPIC)
+            self.reset_service = topic_name(ns, contract.RESET_SERVICE)
+            self._state_pub = self.create_publisher(JointState, self.state_topic,
+                                                    contract.STATE_QOS)
+            self._publish = self._state_pub.publish
+            on_command = self._on_command_lockstep if self.mode == "lockstep" else \
+                self._on_command_realtime
+            self.create_subscription(Float64, self.command_topic, on_command,
+                                     contract.COMMAND_QOS, raw=True)
+            self.create_service(Trigger, self.reset_service, self._on_reset)
+            # A cancelled zero-period timer, restarted by a reset: its callback runs after the
+            # reset's service callback has returned and the executor has sent the response.
+            # (EventsExecutor supports no guard conditions.)
+            self._first_state_timer = self.create_timer(0.0, self._flush_first_states)
+            self._first_state_timer.cancel()
+            self.create_timer(GRAPH_CHECK_PERIOD_SEC, self._check_command_publishers)
+            if self.mode == "realtime":
+                self._wall_start = time.monotonic()
+                self._wall_ticks = 0
+                self.create_timer(physics.DT, self._on_realtime_timer)
+            add_parameter_validation(self, PARAMETERS, self._apply_parameters)
+            self.get_logger().info(
+                f"ready: mode={self.mode} model={values['model']} pole={values['pole']} "
+                f"initial_state={values['initial_state']} seed={values['seed']} "
+                f"hold_steps={self.hold_steps} max_voltage={values['max_voltage']:g} "
+                f"topics {self.state_topic} {self.command_topic} service {self.reset_service}")
         except BaseException:
             self.destroy_node()     # release the DDS entities before the process exits
             raise
-
-    def _setup(self):
-        namespace_spec = ParamSpec("namespace", self.get_namespace(), str, read_only=True,
-                                   description="topic prefix of joint_states, cmd_voltage, reset")
-        values = declare_parameters(self, PARAMETERS)
-        raw_namespace = declare_parameters(self, [namespace_spec])["namespace"]
-        try:
-            self.plant_namespace = normalise_namespace(raw_namespace)
-        except ValueError as rule:
-            raise ParameterError(
-                f"invalid value {raw_namespace!r} for parameter 'namespace'; "
-                f"valid values: {rule}") from None
-        for name in unknown_parameter_overrides(self, PARAMETERS + (namespace_spec,)):
-            self.get_logger().warning(
-                f"unknown parameter '{name}' ignored; known: "
-                f"{', '.join(s.name for s in PARAMETERS + (namespace_spec,))}")
-        self.mode = values["mode"]
-        self.hold_steps = values["hold_steps"]
-        self.plant = SimPlant(values["model"], values["pole"], values["initial_state"],
-                              values["seed"], values["max_voltage"])
-        self._held_command = 0.0          # realtime: last valid command, before clamping
-        self._voltage = 0.0               # realtime: the voltage applied each tick
-        self._pending_first_states = []   # (k, state) published after a reset's response
-        self._bad_publishers = set()
-        self._last_warning = {}
-        self._pack = contract.JointStateCdr().pack
-
-        ns = self.plant_namespace
-        self.state_topic = topic_name(ns, contract.JOINT_STATES_TOPIC)
-        self.command_topic = topic_name(ns, contract.CMD_VOLTAGE_TOPIC)
-        self.reset_service = topic_name(ns, contract.RESET_SERVICE)
-        self._state_pub = self.create_publisher(JointState, self.state_topic,
-                                                contract.STATE_QOS)
-        self._publish = self._state_pub.publish
-        on_command = self._on_command_lockstep if self.mode == "lockstep" else \
-            self._on_command_realtime
-        self.create_subscription(Float64, self.command_topic, on_command,
-                                 contract.COMMAND_QOS, raw=True)
-        self.create_service(Trigger, self.reset_service, self._on_reset)
-        # A cancelled zero-period timer, restarted by a reset: its callback runs after the
-        # reset's service callback has returned and the executor has sent the response.
-        # (EventsExecutor supports no guard conditions.)
-        self._first_state_timer = self.create_timer(0.0, self._flush_first_states)
-        self._first_state_timer.cancel()
-        self.create_timer(GRAPH_CHECK_PERIOD_SEC, self._check_command_publishers)
-        if self.mode == "realtime":
-            self._wall_start = time.monotonic()
-            self._wall_ticks = 0
-            self.create_timer(physics.DT, self._on_realtime_timer)
-        add_parameter_validation(self, PARAMETERS, self._apply_parameters)
-        self.get_logger().info(
-            f"ready: mode={self.mode} model={values['model']} pole={values['pole']} "
-            f"initial_state={values['initial_state']} seed={values['seed']} "
-            f"hold_steps={self.hold_steps} max_voltage={values['max_voltage']:g} "
-            f"topics {self.state_topic} {self.command_topic} service {self.reset_service}")
 
     # -- hot path ---------------------------------------------------------------------------
     def _on_command_lockstep(self, data):

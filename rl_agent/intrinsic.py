@@ -6,7 +6,7 @@ agents ask once per rollout, off-policy agents once per algorithm update (thesis
 §4.3). :class:`LocalIntrinsic` computes in-process; ``rl_agent.intrinsic_ros.RosIntrinsic``
 asks the IM node and gets the same numbers for the same seed.
 """
-from typing import Protocol, Tuple
+from typing import Protocol, Tuple, runtime_checkable
 
 import numpy as np
 
@@ -15,6 +15,7 @@ from intrinsic_reward.methods import METHODS, IntrinsicRewarder, scale_at
 INTRINSIC_CHOICES = ("none",) + METHODS
 
 
+@runtime_checkable
 class IntrinsicSource(Protocol):
     """What an agent asks of its source of intrinsic rewards."""
 

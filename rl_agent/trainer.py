@@ -4,7 +4,7 @@ progress. An algorithm is an :class:`Agent`; the env is a
 """
 import time
 from dataclasses import dataclass, field
-from typing import Optional, Protocol
+from typing import Optional, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -28,6 +28,7 @@ class EpochResult:
     statistics: dict = field(default_factory=dict)   # algorithm-specific (kl, losses, …)
 
 
+@runtime_checkable
 class Agent(Protocol):
     """What the trainer and the run node need of an algorithm (TRPO, PPO, DQN, DDPG)."""
 

@@ -158,3 +158,16 @@ def test_grid_file_errors_name_the_key(tmp_path):
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 2
     assert "algorithms has 'sac'; valid: trpo, ppo, dqn, ddpg" in result.stderr
+
+
+def test_a_grid_with_a_bad_combination_stops_before_writing_anything(tmp_path):
+    grid_file = tmp_path / "grid.yaml"
+    grid_file.write_text(GRID.replace("train_v_iters: 3}", "train_v_iters: 3, "
+                                      "intrinsic_value: separate}"))
+    result = subprocess.run([ROS2, "run", "rl_agent", "experiment", str(grid_file)],
+                            capture_output=True, text=True, timeout=180)
+    assert result.returncode == 2, result.stderr
+    assert "run trpo-none-CartpoleStabShort-v0-seed0: train: error: intrinsic_value:=" \
+        "separate needs an intrinsic method" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "grid").exists()

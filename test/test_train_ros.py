@@ -97,6 +97,32 @@ def test_bad_train_parameters_are_one_line_errors(ros_launch, tmp_path, params, 
     assert len(train.stderr().strip().splitlines()) == 1
 
 
+def test_every_parameter_is_checked_before_anything_is_written(ros_launch, tmp_path):
+    out = tmp_path / "r"
+    local = {"algo": "dqn", "task": "CartpoleStabShort-v0", "epochs": 1, "transport": "local",
+             "out": str(out), "intrinsic": "prediction_error", "intrinsic_transport": "local"}
+    wrong = ros_launch("rl_agent", "train", params={**local, "intrinsic_value": "separate"})
+    assert wrong.wait(60) == 2
+    assert "intrinsic_value:=separate needs an intrinsic method and algo trpo or ppo" \
+        in wrong.stderr() and len(wrong.stderr().strip().splitlines()) == 1
+    assert not out.exists()
+    check = ros_launch("rl_agent", "train", label="check", params={**local, "check": True})
+    assert check.wait(60) == 0, check.output()
+    assert "parameters are valid" in check.stdout() and not out.exists()
+    corrected = ros_launch("rl_agent", "train", label="corrected", params=local)
+    assert corrected.wait(TRAIN_TIMEOUT) == 0, corrected.output()
+    assert len(_metrics(out)) == 1
+
+
+def test_the_system_command_starts_nothing_for_a_bad_parameter(ros_launch, tmp_path):
+    system = ros_launch("rl_agent", "system", params={
+        "algo": "dqn", "intrinsic": "prediction_error", "intrinsic_value": "separate",
+        "out": str(tmp_path / "sys")})
+    assert system.wait(60) == 2
+    assert system.stderr().strip().startswith("train: error: intrinsic_value:=separate")
+    assert not (tmp_path / "sys").exists() and _system_children() == []
+
+
 def _system_children():
     found = subprocess.run(["pgrep", "-f", "__ns:=/cartpole_[0-9] -p model:="],
                            capture_output=True, text=True)

@@ -17,9 +17,13 @@ Each combination runs ``ros2 run rl_agent train … -p transport:=local``. A run
 metrics already hold ``epochs`` epochs is skipped; any other (never started, killed,
 crashed) is started again and resumes from its checkpoint; a failing run is retried once.
 One status line per change shows the grid's progress; the report goes to ``<out>/report``.
+Before anything is written, one pending run of each algorithm and intrinsic method is
+checked by the train node itself (``-p check:=true``): a bad config override or train
+parameter stops the grid with the train node's message.
 """
 import itertools
 import os
+from concurrent.futures import ThreadPoolExecutor
 import re
 import subprocess
 import sys
@@ -32,6 +36,7 @@ from cartpole_sim import tasks
 from cartpole_sim.ros_common.launch import ros2_command, start_child
 from rl_agent import config as configs
 from rl_agent.analysis.report import load_run, write_report
+from rl_agent.intrinsic import INTRINSIC_CHOICES
 from rl_agent.run_dir import RunDir
 
 GRID_KEYS = {"out": str, "algorithms": list, "intrinsic": list, "tasks": list, "seeds": list,
@@ -70,7 +75,7 @@ def load_grid(path):
     grid.setdefault("train", {})
     grid.setdefault("config", {})
     choices = {"algorithms": configs.ALGORITHMS, "tasks": tuple(tasks.TASKS),
-               "intrinsic": ("none", "prediction_error", "surprisal")}
+               "intrinsic": INTRINSIC_CHOICES}
     for key, valid in choices.items():
         for value in grid[key]:
             if value not in valid:
@@ -107,6 +112,26 @@ def train_command(params):
     return ros2_command("rl_agent", "train", "--ros-args", *args)
 
 
+def check_runs(runs, parallel):
+    """GridError with the train node's own message unless one run of every (algorithm,
+    intrinsic method) pair among ``runs`` passes ``train -p check:=true`` (writes nothing)."""
+    representatives = {}
+    for name, params in runs:
+        representatives.setdefault((params["algo"], params["intrinsic"]), (name, params))
+
+    def check(run):
+        name, params = run
+        result = subprocess.run(train_command(params) + ["-p", "check:=true"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        lines = result.stderr.strip().splitlines()
+        return name, result.returncode, lines[-1] if lines else ""
+
+    with ThreadPoolExecutor(max_workers=parallel) as pool:
+        for name, code, message in pool.map(check, representatives.values()):
+            if code != 0:
+                raise GridError(f"run {name}: {message or f'train exited with code {code}'}")
+
+
 class Grid:
     """Runs the pending combinations, ``parallel`` at a time, and shows progress."""
 
@@ -117,6 +142,7 @@ class Grid:
         self.status = {name: ("done" if finished(p) else "pending") for name, p in self.runs}
         self.epoch = {}
         self.lock = threading.Lock()
+        self.processes = []             # every train process started, for the clean-up
 
     def show(self):
         counts = {s: sum(1 for v in self.status.values() if v == s)
@@ -149,7 +175,6 @@ class Grid:
 
     def run(self):
         pending = [(n, p) for n, p in self.runs if self.status[n] == "pending"]
-        self.processes = []
         self.show()
         workers = []
         try:
@@ -192,6 +217,12 @@ def main(argv=None):
         print(f"experiment: error: {error}", file=sys.stderr)
         return 2
     runner = Grid(grid)
+    try:
+        check_runs([(n, p) for n, p in runner.runs if runner.status[n] == "pending"],
+                   grid["parallel"])
+    except GridError as error:
+        print(f"experiment: error: {error}", file=sys.stderr)
+        return 2
     try:
         failed = runner.run()
     except KeyboardInterrupt:

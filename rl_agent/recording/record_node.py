@@ -116,44 +116,42 @@ class RecordNode(Node):
     def __init__(self, **node_kwargs):
         super().__init__("recorder", **node_kwargs)
         self.writer = None
+        self._metadata_timer = None   # polls for a metadata file that is not there yet
         try:
-            self._setup()
+            values = declare_parameters(self, PARAMETERS)
+            names = declare_topics(self)
+            for name in unknown_parameter_overrides(
+                    self, PARAMETERS + (ParamSpec("topics", "", str),)):
+                self.get_logger().warning(f"unknown parameter '{name}' ignored")
+            try:
+                self.selection = TopicFilter(names, values["regex"])
+            except ValueError as error:
+                raise ParameterError(f"invalid value for parameter 'regex': {error}") from None
+            out = values["out"] or datetime.datetime.now().strftime(
+                "record_%Y_%m_%d-%H_%M_%S.mcap")
+            self.metadata_path = values["metadata"] and os.path.abspath(values["metadata"])
+            run_description = self._read_metadata_file() if self.metadata_path else None
+            if os.path.dirname(out):
+                os.makedirs(os.path.dirname(out), exist_ok=True)
+            try:
+                self.writer = BagWriter(out, compression=values["compression"])
+            except BagError as error:
+                raise StartupError(f"parameter 'out': {error}") from None
+            write_epoch_fields(self.writer, EPOCH_FIELDS)
+            if run_description is not None:
+                write_run_metadata(self.writer, self.metadata_path, run_description)
+            elif self.metadata_path:
+                self._metadata_timer = self.create_timer(METADATA_POLL_PERIOD_SEC,
+                                                         self._poll_metadata_file)
+            self._topics = {}             # name -> RecordedTopic, or None for a topic skipped
+            self.get_logger().info(f"recording {self.selection} into {out} "
+                                   f"(compression {values['compression']})")
+            self.create_timer(DISCOVERY_PERIOD_SEC, self._discover)
+            self.create_timer(FLUSH_CHECK_PERIOD_SEC, self.writer.flush_if_due)
+            self._discover()
         except BaseException:
             self.destroy_node()
             raise
-
-    def _setup(self):
-        values = declare_parameters(self, PARAMETERS)
-        names = declare_topics(self)
-        for name in unknown_parameter_overrides(
-                self, PARAMETERS + (ParamSpec("topics", "", str),)):
-            self.get_logger().warning(f"unknown parameter '{name}' ignored")
-        try:
-            self.selection = TopicFilter(names, values["regex"])
-        except ValueError as error:
-            raise ParameterError(f"invalid value for parameter 'regex': {error}") from None
-        out = values["out"] or datetime.datetime.now().strftime(
-            "record_%Y_%m_%d-%H_%M_%S.mcap")
-        self.metadata_path = values["metadata"] and os.path.abspath(values["metadata"])
-        run_description = self._read_metadata_file() if self.metadata_path else None
-        if os.path.dirname(out):
-            os.makedirs(os.path.dirname(out), exist_ok=True)
-        try:
-            self.writer = BagWriter(out, compression=values["compression"])
-        except BagError as error:
-            raise StartupError(f"parameter 'out': {error}") from None
-        write_epoch_fields(self.writer, EPOCH_FIELDS)
-        if run_description is not None:
-            write_run_metadata(self.writer, self.metadata_path, run_description)
-        elif self.metadata_path:
-            self._metadata_timer = self.create_timer(METADATA_POLL_PERIOD_SEC,
-                                                     self._poll_metadata_file)
-        self._topics = {}             # name -> RecordedTopic, or None for a topic skipped
-        self.get_logger().info(f"recording {self.selection} into {out} "
-                               f"(compression {values['compression']})")
-        self.create_timer(DISCOVERY_PERIOD_SEC, self._discover)
-        self.create_timer(FLUSH_CHECK_PERIOD_SEC, self.writer.flush_if_due)
-        self._discover()
 
     # -- metadata file ------------------------------------------------------------------------
     def _read_metadata_file(self):
@@ -260,7 +258,7 @@ class RecordNode(Node):
             self.drain()
         writer, self.writer = self.writer, None
         if writer is not None and not writer.closed:
-            if getattr(self, "_metadata_timer", None) is not None:
+            if self._metadata_timer is not None:
                 self.get_logger().warning(f"{self.metadata_path} never appeared: the bag has "
                                           "no run metadata")
             writer.close()
