@@ -5,6 +5,7 @@ rewards, end rules) stays in the task env: the same code scores local and remote
 
 A plant that stops answering raises :class:`PlantTimeoutError` after ``timeout`` seconds.
 """
+import time
 from collections import deque
 
 import numpy as np
@@ -22,6 +23,7 @@ from cartpole_sim.ros_common.waiting import spin_until
 
 TRANSPORTS = ("ros", "local")      # plants over ROS, or the same number in-process
 PLANTS_DEFAULT = ["/cartpole"]
+PARAMETER_RESEND_SEC = 2.0          # a parameter request unanswered this long is sent again
 
 
 class PlantTimeoutError(JobError):
@@ -109,20 +111,36 @@ class RemotePlants:
         """Set every plant's ``initial_state`` (the task's start) and ``hold_steps`` (the
         action repeat), so one command returns one action's ticks; with ``seed``, plant i
         is reseeded ``seed + i``: the episodes of in-process env i of the same seed."""
-        futures = {}
-        for i, client in enumerate(self._parameter_clients):
+        requests = {}
+        for i in range(self.num_envs):
             parameters = [Parameter("initial_state", value=initial_state),
                           Parameter("hold_steps", value=int(hold_steps))]
             if seed is not None:
                 parameters.append(Parameter("seed", value=int(seed) + i))
-            request = SetParameters.Request(parameters=[p.to_parameter_msg() for p in parameters])
-            futures[i] = client.call_async(request)
-        self._spin_until(lambda: all(f.done() for f in futures.values()),
-                         lambda: "plants " + ", ".join(self.namespaces[i] for i, f in
-                                                       futures.items() if not f.done())
-                         + " (setting parameters)")
-        for i, future in futures.items():
-            for result in future.result().results:
+            requests[i] = SetParameters.Request(
+                parameters=[p.to_parameter_msg() for p in parameters])
+        # A service's first response can be lost to discovery (the server may not know
+        # the client's response reader yet, though the client sees the server): the same
+        # request is sent again every PARAMETER_RESEND_SEC until one answer comes. Setting
+        # the same values twice before any reset changes nothing, the reseed included.
+        calls = {i: [self._parameter_clients[i].call_async(r)] for i, r in requests.items()}
+        resend_at = [time.monotonic() + PARAMETER_RESEND_SEC]
+
+        def answered(i):
+            return next((f for f in calls[i] if f.done()), None)
+
+        def all_answered():
+            if time.monotonic() >= resend_at[0]:
+                resend_at[0] += PARAMETER_RESEND_SEC
+                for i in calls:
+                    if answered(i) is None:
+                        calls[i].append(self._parameter_clients[i].call_async(requests[i]))
+            return all(answered(i) is not None for i in calls)
+
+        self._spin_until(all_answered, lambda: "plants " + ", ".join(
+            self.namespaces[i] for i in calls if answered(i) is None) + " (setting parameters)")
+        for i in calls:
+            for result in answered(i).result().results:
                 if not result.successful:
                     raise JobError(f"plant {self.namespaces[i]} refused its parameters: "
                                    f"{result.reason}")

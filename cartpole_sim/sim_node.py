@@ -1,41 +1,8 @@
 """``ros2 run cartpole_sim sim``: the simulated Quanser cart-pole as a ROS 2 plant (DESIGN §3).
 
-Topics and service, under the namespace ``<ns>`` (parameter ``namespace``, default the
-node's namespace, default ``/cartpole``; ``-r __ns:=/cartpole_0`` moves both):
-
-- ``<ns>/joint_states`` (sensor_msgs/JointState, published): names [cart, pole];
-  position [x, θ] (θ wrapped to [-π, π), 0 hanging, ±π upright); velocity [ẋ, θ̇];
-  effort [V applied, 0]; ``header.stamp`` = k·dt exactly, k the node's tick count.
-- ``<ns>/cmd_voltage`` (std_msgs/Float64, subscribed): motor voltage, clamped to
-  ±max_voltage; NaN/inf are refused (0 V applied instead, warning logged at most 1/s).
-- ``<ns>/reset`` (std_srvs/Trigger): new episode from ``initial_state``; after the
-  response is sent, the episode's first state is published once. The response's message
-  is ``episode=<n> tick=<k>``, k the stamp tick of that first state.
-
-Behaviour (decisions beyond DESIGN §3):
-
-- Plant time k counts every physics tick of the node's life, the hidden zero-voltage tick
-  of a reset included, so stamps are strictly increasing across episodes and a reset's
-  first state carries a fresh stamp. Stamps are plant time, not wall time.
-- Before the first reset the plant rests at the start distribution's centre (θ = 0 for
-  ``hanging``, -π for ``upright``, all else 0) without drawing from the generator: episode
-  n of a sim with seed s is the n-th draw of ``np.random.default_rng(s)``, the same as env
-  i of ``tasks.VecTaskEnv(..., seed=s - i)``. Setting ``seed`` at runtime restarts the
-  generator (the next reset is the new seed's first episode).
-- lockstep: each command advances ``hold_steps`` ticks holding its voltage and the state
-  after every tick is published (``hold_steps`` states per command, in order).
-  QoS (cartpole_sim.contract): both topics reliable keep-last 1000; states also transient-local (a
-  reader matching late still gets the states it missed, up to 1000). ``hold_steps`` is at
-  most that depth, so one command's burst is never overwritten before it is acknowledged.
-- realtime: a 500 Hz wall-clock loop, zero-order hold of the last valid command (0 V at
-  start and after a reset). Late timer calls catch up by running the missed ticks; more
-  than 50 missed ticks (0.1 s) are skipped with a warning, plant time stays continuous.
-- Parameters ``initial_state``, ``hold_steps``, ``max_voltage``, ``seed`` can be set at
-  runtime (validated; bad values rejected with the reason); ``mode``, ``model``, ``pole``,
-  ``namespace`` are read-only. Bad values at start: one line on stderr, exit code 2.
-- A publisher of another message type on cmd_voltage cannot reach this subscriber: the
-  graph is checked once a second and such a publisher is named in a warning, once.
-
+Publishes ``<ns>/joint_states``, subscribes ``<ns>/cmd_voltage``, serves ``<ns>/reset``
+in ``lockstep`` or ``realtime`` mode; the contract beyond DESIGN (plant time, reset
+response, QoS, runtime parameters, realtime catch-up) is in docs/architecture.md.
 The stepping logic is the ROS-free :class:`cartpole_sim.plant.SimPlant` (the interface
 hw_bridge mirrors); :class:`SimNode` is the thin ROS adapter. The hot path (command in,
 states out) uses raw CDR bytes in both directions: no Python message objects, no logging.

@@ -3,20 +3,11 @@
     ros2 run rl_agent train --ros-args -p algo:=trpo -p task:=CartpoleStabShort-v0 \\
         -p plants:="[/cartpole_0, /cartpole_1]" -p epochs:=400 -p out:=runs/trpo
 
-Parameters (DESIGN §3): ``algo``, ``task``, ``config`` (a config name from ``config/``
-or a YAML path; default the algorithm's thesis config), ``epochs`` (0: the config's
-``max_episodes``), ``seed``, ``plants`` (namespaces of running sims or bridges),
-``transport`` (``ros``, or ``local`` for the same number of in-process plants: same
-results for the same seed), ``out`` (run directory; an existing one is resumed),
-``timeout`` (s a plant or the IM node may stay silent), ``threads`` (torch threads),
-``model`` (physics of local plants), ``intrinsic`` (``none`` | ``prediction_error`` |
-``surprisal``), ``intrinsic_scale`` (C), ``intrinsic_decay``, ``intrinsic_transport``
-(``ros``: the IM node, ``local``: in-process), ``intrinsic_normalise``,
-``intrinsic_value`` (``combined`` | ``separate``, TRPO/PPO), ``check`` (validate, then
-exit). Any config key given as a parameter (``-p delta:=0.02``) overrides the file.
-Progress is printed per epoch and published on ``~/metrics/epoch`` (Float64MultiArray,
-fields ``rl_agent.metrics.EPOCH_FIELDS``). Every parameter and combination is checked
-before the run directory is written or a plant is contacted.
+The parameters are :data:`PARAMETERS` plus ``plants`` and any config key
+(``-p delta:=0.02`` overrides the file); README's Training section lists them. Every
+parameter and combination is checked before the run directory is written or a plant is
+contacted (``-p check:=true`` stops there). Progress is printed per epoch and published
+on ``~/metrics/epoch`` (Float64MultiArray, fields ``rl_agent.metrics.EPOCH_FIELDS``).
 """
 import torch
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension

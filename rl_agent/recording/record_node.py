@@ -3,37 +3,10 @@
     ros2 run rl_agent record --ros-args -p out:=run.mcap [-p topics:="[/a, /b]"]
         [-p regex:='/cartpole_[0-9]+/.*'] [-p compression:=zstd] [-p metadata:=runs/x/run.json]
 
-Parameters (all read-only): ``out`` the bag file (must not exist; parent folders are
-made; default ``record_<date>-<time>.mcap``), ``topics`` (a string array or a
-comma-separated string of topic names) and ``regex`` (topics it fully matches): with
-neither, every topic that is not hidden; ``compression`` (``none`` | ``zstd``, per
-chunk); ``metadata`` (a JSON/YAML file, e.g. a run's ``run.json``, whose content goes
-into the bag's ``quanser_im.run`` metadata record: read at start, or as soon as it
-appears, since a train node writes it after it started).
-
-Behaviour (the bag format is :mod:`rl_agent.recording.format`'s):
-
-- The ROS graph is looked at every 0.1 s: a new topic the selection takes is subscribed
-  at once (new ones keep being picked up), raw, so the CDR bytes are stored as
-  published. Its channel is written with its first message, with the QoS its
-  publishers offer then and their type hash.
-- Subscription QoS as rosbag2 adapts it to the publishers: reliable unless one of them is
-  best effort, transient-local when all are (a late recorder then still gets their
-  history), keep-last :data:`RECORD_QOS_DEPTH` deep (with a Fast DDS reader profile that
-  lets the queue be that deep, :data:`READER_PROFILE`): a recorder short of CPU builds a
-  backlog there (it catches up when the traffic pauses, e.g. during policy updates)
-  instead of slowing the publishers down or losing messages.
-- Log time = the time the message reached the recorder (system clock); publish time =
-  ``header.stamp`` for types that start with a Header (plant time for joint_states),
-  else the log time (the executor used here hands over no source timestamp).
-- A chunk is on disk (fsynced) at most ``rl_agent.recording.writer.FLUSH_PERIOD_SEC``
-  after its first message: a SIGKILL loses at most that much, and
-  ``ros2 run rl_agent recover`` completes the cut-off file. SIGINT/SIGTERM first write
-  the backlog of messages DDS already delivered (until none came for 0.2 s; a second
-  SIGINT/SIGTERM, as a supervisor's escalation sends, stops that at once), then close
-  the bag with its summary.
-- The metric field names of ``<agent>/metrics/epoch``
-  (``rl_agent.metrics.EPOCH_FIELDS``) are written into the ``quanser_im`` metadata record.
+The ROS adapter around :class:`rl_agent.recording.writer.BagWriter`: topics are
+discovered as they appear and subscribed raw with QoS adapted to their publishers; a
+SIGINT/SIGTERM writes the backlog, then closes the bag. Parameters and behaviour:
+docs/recording.md.
 """
 import datetime
 import os

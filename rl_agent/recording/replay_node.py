@@ -4,19 +4,10 @@
         [-p topics:="[/cartpole/joint_states]"] [-p regex:='/cartpole_0/.*']
         [-p wait_for_subscribers:=1]
 
-Parameters: ``bag`` (an MCAP bag, e.g. from ``ros2 run rl_agent record``), ``rate`` (the
-original timing, by log time, sped up by this factor; ``0``: as fast as possible),
-``topics`` / ``regex`` (the topics to play, like the recorder's; default all),
-``wait_for_subscribers`` (before playing, wait until every topic has that many
-subscribers), ``timeout`` (s, for that wait and for acknowledgements).
-
-The serialized CDR is published as recorded, on publishers with the QoS the recorded
-publishers offered (reliable / best effort, transient-local / volatile), keep-last
-:data:`REPLAY_QOS_DEPTH`. On a reliable topic, every :data:`ACK_BATCH` messages and at the
-end the publisher waits until its subscribers acknowledged everything, so a slow
-subscriber delays the replay instead of losing messages. Exits when done (0); a missing,
-empty, corrupt or cut-off bag, or a selection with no messages, is one line on stderr
-(exit 1); SIGINT stops it (130).
+The serialized CDR is published as recorded, with the QoS its publishers offered; on a
+reliable topic the publisher waits for acknowledgements every :data:`ACK_BATCH`
+messages, so a slow subscriber delays the replay instead of losing messages.
+Parameters and exit codes: docs/recording.md.
 """
 import time
 
