@@ -26,12 +26,11 @@ import common  # noqa: E402
 from cartpole_sim import tasks  # noqa: E402
 from cartpole_sim.ros_common.launch import ros2_command  # noqa: E402
 from rl_agent import config as configs  # noqa: E402
-from rl_agent.algorithms.registry import ALGORITHM_CLASSES  # noqa: E402
+from rl_agent.algorithms.registry import ALGORITHM_CLASSES, ON_POLICY  # noqa: E402
+from rl_agent.intrinsic import INTRINSIC_CHOICES as METHODS  # noqa: E402
 from rl_agent.intrinsic import LocalIntrinsic  # noqa: E402
 
 TASK = "CartpoleSwingShort-v0"
-METHODS = ("none", "prediction_error", "surprisal")
-ON_POLICY = ("trpo", "ppo")
 
 
 def seconds_per_sample(algo, method, epochs, intrinsic_factory):

@@ -42,6 +42,7 @@ from pathlib import Path
 import pytest
 
 from cartpole_sim.ros_common.ament import ensure_ament_prefix_path
+from cartpole_sim.ros_common.launch import start_child
 
 ensure_ament_prefix_path()     # what the entry points do: the ament index needs the venv
 
@@ -250,7 +251,8 @@ def clean_domain_shm(domain):
 # --- processes --------------------------------------------------------------------------------
 
 class RosProcess:
-    """A ``ros2 run`` child in its own process group, its output in two files."""
+    """A ``ros2 run`` child in its own process group, its output in two files; it gets
+    SIGTERM if pytest dies without its teardown."""
 
     def __init__(self, argv, env, log_dir, label):
         self.argv = [str(a) for a in argv]
@@ -259,9 +261,9 @@ class RosProcess:
         self.stderr_path = log_dir / f"{label}.stderr"
         self.killed = False
         with open(self.stdout_path, "wb") as out, open(self.stderr_path, "wb") as err:
-            self.popen = subprocess.Popen(self.argv, stdout=out, stderr=err,
-                                          stdin=subprocess.DEVNULL, env=env,
-                                          start_new_session=True)
+            # its own session, and SIGTERM when this pytest dies, even by SIGKILL
+            self.popen = start_child(self.argv, stdout=out, stderr=err,
+                                     stdin=subprocess.DEVNULL, env=env)
         self.pid = self.popen.pid
         _PROCESSES.append(self)
 
