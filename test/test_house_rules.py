@@ -124,6 +124,15 @@ def test_algorithms_import_only_the_agent_and_the_shared_building_blocks():
     assert not found, "\n".join(found)
 
 
+def test_the_shared_plumbing_and_the_contract_know_no_plant():
+    plumbing = ["cartpole_sim.ros_common"]
+    found = violations(lambda m: matches(m, plumbing),
+                       lambda i: matches(i, PACKAGES) and not matches(i, plumbing))
+    found += violations(lambda m: m == "cartpole_sim.contract",
+                        lambda i: matches(i, PACKAGES))
+    assert not found, "\n".join(found)
+
+
 def test_no_node_imports_another_nodes_module():
     found = violations(lambda m: m in NODE_MODULES,
                        lambda i: i in NODE_MODULES)
