@@ -1,16 +1,25 @@
 """A training run's directory: what it is, its checkpoints and its metrics (no ROS).
 
 ```
-<out>/run.json          algo, task, config, seed, transport, plants (written once)
-<out>/checkpoint.pt     latest state (plain tensors and numbers: torch.load(weights_only=True))
-<out>/metrics.jsonl     one JSON object per epoch, fields EPOCH_FIELDS (+ algorithm statistics)
+<out>/run.json              algo, task, config, seed, transport, plants (written once)
+<out>/checkpoint.pt         latest state (plain tensors and numbers: weights_only loads it)
+<out>/metrics.jsonl         one JSON object per epoch, fields EPOCH_FIELDS (+ statistics)
+<out>/metrics.damaged.jsonl lines of metrics.jsonl that could not be read, kept aside
+<out>/run.lock              held (flock) by the one process writing the run
 ```
-Every write is atomic (temporary file, fsync, rename), so a kill at any moment leaves the
-previous complete checkpoint; metrics lines are appended and fsynced after each epoch, and
-lines past the checkpoint's epoch are dropped on resume.
+The checkpoint is the commit point of an epoch: it is written (atomically: temporary
+file, fsync, rename) with the epoch's metrics row inside, then the row is appended to
+metrics.jsonl. A kill at any moment leaves at most one row missing, which
+:meth:`RunDir.repair_metrics` restores from the checkpoint on resume; a row past the
+checkpoint (an older version's order) is dropped; a damaged line is moved aside and
+reported, never a reason to drop the rows after it. The lock is the kernel's (flock):
+a process that dies releases it, so a lock file left behind never blocks.
 """
+import datetime
+import fcntl
 import json
 import os
+import socket
 
 import torch
 
@@ -37,16 +46,63 @@ class RunDir:
         self.run_file = os.path.join(self.path, "run.json")
         self.checkpoint_file = os.path.join(self.path, "checkpoint.pt")
         self.metrics_file = os.path.join(self.path, "metrics.jsonl")
+        self.damaged_file = os.path.join(self.path, "metrics.damaged.jsonl")
+        self.lock_file = os.path.join(self.path, "run.lock")
+        self._lock = None
+
+    # -- one writer ---------------------------------------------------------------------
+    def lock(self, command):
+        """Hold the directory for this process until :meth:`unlock` or its end (it is
+        created if needed); RunDirError naming the holder when another process has it."""
+        os.makedirs(self.path, exist_ok=True)
+        handle = open(self.lock_file, "a+", encoding="utf-8")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = _holder_of(handle)
+            handle.close()
+            raise RunDirError(f"{self.path} is in use by {holder}; wait for it to end or "
+                              "choose another 'out'") from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
+                                 "command": command,
+                                 "since": datetime.datetime.now().isoformat(timespec="seconds")}))
+        handle.flush()
+        self._lock = handle
+
+    def unlock(self):
+        if self._lock is not None:
+            self._lock.close()          # closing the file releases the flock
+            self._lock = None
+
+    def holder(self):
+        """Who writes the run now (one line), or None when no live process holds it."""
+        try:
+            handle = open(self.lock_file, encoding="utf-8")
+        except OSError:
+            return None
+        with handle:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return _holder_of(handle)
+            return None
 
     # -- identity -------------------------------------------------------------------------
     def check(self, description):
         """RunDirError unless the directory is new or holds the same run (algo, task,
-        config, seed, intrinsic), so a resume cannot mix two experiments. Writes nothing;
-        returns the existing description, or None for a new run."""
+        config, seed, intrinsic) and no other process writes it, so a resume cannot mix
+        two experiments. Writes nothing; returns the existing description, or None for a
+        new run."""
+        if os.path.exists(self.path) and not os.path.isdir(self.path):
+            raise RunDirError(f"{self.path} is a file, not a run directory; choose "
+                              "another 'out'")
+        holder = self.holder() if self._lock is None else None
+        if holder is not None:
+            raise RunDirError(f"{self.path} is in use by {holder}; wait for it to end or "
+                              "choose another 'out'")
         if not os.path.exists(self.run_file):
-            if os.path.exists(self.path) and not os.path.isdir(self.path):
-                raise RunDirError(f"{self.path} is a file, not a run directory; choose "
-                                  "another 'out'")
             return None
         existing = self.read_description()
         for key in IDENTITY_KEYS:
@@ -92,22 +148,62 @@ class RunDir:
             os.fsync(handle.fileno())
 
     def read_metrics(self):
+        """The readable rows, in file order (damaged lines are skipped: see
+        :meth:`damaged_lines`)."""
+        return self._scan_metrics()[0]
+
+    def damaged_lines(self):
+        """The lines of metrics.jsonl that are not a metrics row."""
+        return self._scan_metrics()[1]
+
+    def _scan_metrics(self):
+        rows, damaged = [], []
         if not os.path.exists(self.metrics_file):
-            return []
-        rows = []
-        with open(self.metrics_file, encoding="utf-8") as handle:
+            return rows, damaged
+        with open(self.metrics_file, encoding="utf-8", errors="replace") as handle:
             for line in handle:
                 try:
-                    rows.append(json.loads(line))
-                except json.JSONDecodeError:
-                    break       # a line cut by a kill: everything after it is lost too
-        return rows
+                    row = json.loads(line)
+                    if not isinstance(row, dict) or not isinstance(row.get("epoch"), int):
+                        raise ValueError("not a metrics row")
+                    rows.append(row)
+                except ValueError:
+                    if line.strip():
+                        damaged.append(line.rstrip("\n"))
+        return rows, damaged
 
-    def truncate_metrics(self, epochs):
-        """Keep the metrics of the first ``epochs`` epochs (those the checkpoint holds)."""
-        rows = [r for r in self.read_metrics() if r["epoch"] <= epochs]
-        _atomic_write(self.metrics_file, lambda h: h.write(
-            "".join(json.dumps(r) + "\n" for r in rows).encode()))
+    def repair_metrics(self, epochs, last_row=None):
+        """Make metrics.jsonl hold exactly the rows of epochs 1…``epochs`` (those the
+        checkpoint holds): rows past it are dropped, a later duplicate of an epoch wins,
+        ``last_row`` (the checkpoint's own row of epoch ``epochs``) fills in when the kill
+        came before its append, damaged lines go to metrics.damaged.jsonl. Returns
+        (damaged lines moved aside, epochs still without a row)."""
+        rows, damaged = self._scan_metrics()
+        by_epoch = {row["epoch"]: row for row in rows if 1 <= row["epoch"] <= epochs}
+        if last_row is not None and epochs >= 1 and epochs not in by_epoch:
+            by_epoch[epochs] = last_row
+        if damaged:
+            with open(self.damaged_file, "a", encoding="utf-8") as handle:
+                handle.write("".join(line + "\n" for line in damaged))
+                handle.flush()
+                os.fsync(handle.fileno())
+        if os.path.exists(self.metrics_file) or by_epoch:
+            _atomic_write(self.metrics_file, lambda h: h.write(
+                "".join(json.dumps(by_epoch[e]) + "\n" for e in sorted(by_epoch)).encode()))
+        return len(damaged), [e for e in range(1, epochs + 1) if e not in by_epoch]
+
+
+def _holder_of(handle):
+    """'pid N on host (command, since …)' from a lock file's content."""
+    handle.seek(0)
+    try:
+        who = json.loads(handle.read() or "{}")
+    except ValueError:
+        who = {}
+    if "pid" not in who:
+        return "another process"
+    return (f"pid {who['pid']} on {who.get('host', '?')} ({who.get('command', '?')}, "
+            f"since {who.get('since', '?')})")
 
 
 def load_checkpoint_file(path):

@@ -145,6 +145,10 @@ def train(node, executor):
     if params["check"]:
         print(f"train: parameters are valid; run directory {run_dir.path}", flush=True)
         return 0
+    try:        # held until this process ends: nobody else writes the run meanwhile
+        run_dir.lock(f"train {params['algo']} {params['task']} seed {params['seed']}")
+    except RunDirError as error:
+        raise JobError(str(error)) from None
 
     torch.set_num_threads(params["threads"])
     env = make_task_env(params["task"], plants, params["transport"], seed, node, executor,

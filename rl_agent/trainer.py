@@ -73,6 +73,7 @@ class Trainer:
         """Load the run directory's checkpoint, if any; returns the epoch to start at."""
         state = self.run_dir.load_checkpoint()
         if state is None:
+            self._repair_metrics(0, None)      # rows a killed first epoch may have left
             return 0
         try:
             self.agent.load_state_dict(state["agent"])
@@ -85,16 +86,27 @@ class Trainer:
         self.wall_time = float(state["wall_time"])
         if state.get("env_random_state") is not None:
             self.env.set_random_state(state["env_random_state"])
-        self.run_dir.truncate_metrics(self.epoch)
+        self._repair_metrics(self.epoch, state.get("row"))
         self.progress(f"resuming {self.run_dir.path} after epoch {self.epoch} "
                       f"({self.total_samples} samples)")
         return self.epoch
 
-    def checkpoint(self):
+    def _repair_metrics(self, epochs, last_row):
+        damaged, missing = self.run_dir.repair_metrics(epochs, last_row)
+        if damaged:
+            self.progress(f"{self.run_dir.metrics_file}: {damaged} damaged line(s) kept aside "
+                          f"in {self.run_dir.damaged_file}")
+        if missing:
+            self.progress(f"{self.run_dir.metrics_file}: no row for epoch(s) "
+                          f"{', '.join(map(str, missing))} (their lines were damaged)")
+
+    def checkpoint(self, row):
+        """Commit the epoch: the state with its metrics ``row`` (restored from here if a
+        kill comes before the row reaches metrics.jsonl)."""
         self.run_dir.save_checkpoint({
             "agent": self.agent.state_dict(), "epoch": self.epoch,
             "total_samples": self.total_samples, "wall_time": self.wall_time,
-            "env_random_state": self.env.random_state()})
+            "env_random_state": self.env.random_state(), "row": row})
 
     def run(self):
         """Train to ``epochs``; returns the metrics rows of this session."""
@@ -122,8 +134,8 @@ class Trainer:
                 sample_time=result.sample_time, update_time=result.update_time,
                 intrinsic_time=result.intrinsic_time, wall_time=self.wall_time)
             row.update({k: float(v) for k, v in result.statistics.items()})
+            self.checkpoint(row)
             self.run_dir.append_metrics(row)
-            self.checkpoint()
             self.publish(row)
             rows.append(row)
             elapsed = time.monotonic() - session_start

@@ -171,3 +171,12 @@ def test_a_grid_with_a_bad_combination_stops_before_writing_anything(tmp_path):
         "separate needs an intrinsic method" in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "grid").exists()
+
+
+def test_a_grid_listing_a_cell_twice_is_refused(tmp_path):
+    grid_file = tmp_path / "grid.yaml"
+    grid_file.write_text(GRID.replace("seeds: [0, 1]", "seeds: [0, 1, 0]"))
+    result = subprocess.run([ROS2, "run", "rl_agent", "experiment", str(grid_file)],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    assert result.stderr.strip() == f"experiment: error: {grid_file}: seeds lists 0 more than once"

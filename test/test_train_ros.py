@@ -114,6 +114,20 @@ def test_every_parameter_is_checked_before_anything_is_written(ros_launch, tmp_p
     assert len(_metrics(out)) == 1
 
 
+def test_a_second_train_on_a_run_directory_is_refused_naming_the_first(ros_launch, tmp_path):
+    out = tmp_path / "r"
+    first = _train(ros_launch, out, transport="local", epochs=1000)
+    first.wait_for_output(r"epoch 1/1000", timeout=TRAIN_TIMEOUT)
+    second = _train(ros_launch, out, transport="local", epochs=1000, label="second")
+    assert second.wait(60) == 1
+    error = second.stderr().strip()
+    assert f"is in use by pid {first.pid} " in error and "(train ppo CartpoleStabShort-v0 " \
+        "seed 3, since " in error and len(error.splitlines()) == 1
+    assert first.alive
+    rows = _metrics(out)
+    assert [r["epoch"] for r in rows] == list(range(1, len(rows) + 1))
+
+
 def test_the_system_command_starts_nothing_for_a_bad_parameter(ros_launch, tmp_path):
     system = ros_launch("rl_agent", "system", params={
         "algo": "dqn", "intrinsic": "prediction_error", "intrinsic_value": "separate",

@@ -80,6 +80,10 @@ def load_grid(path):
         for value in grid[key]:
             if value not in valid:
                 raise GridError(f"{path}: {key} has {value!r}; valid: {', '.join(valid)}")
+    for key in ("algorithms", "intrinsic", "tasks", "seeds"):
+        repeated = sorted({str(v) for v in grid[key] if grid[key].count(v) > 1})
+        if repeated:       # the same cell twice would be two writers of one run directory
+            raise GridError(f"{path}: {key} lists {', '.join(repeated)} more than once")
     if grid["epochs"] < 1 or grid["parallel"] < 1 or grid["plants"] < 1:
         raise GridError(f"{path}: epochs, parallel and plants must be >= 1")
     grid["out"] = os.path.join(os.path.dirname(os.path.abspath(path)), grid["out"])

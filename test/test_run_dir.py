@@ -1,0 +1,125 @@
+"""Integrity of a run directory (issue 11): one writer, and metrics that never lose or
+duplicate a row whatever moment a kill comes at."""
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from cartpole_sim import tasks
+from rl_agent import config as configs
+from rl_agent.algorithms.registry import ALGORITHM_CLASSES
+from rl_agent.metrics import EPOCH_FIELDS
+from rl_agent.run_dir import RunDir, RunDirError
+from rl_agent.trainer import Trainer
+
+DETERMINISTIC = ("epoch", "episodes", "return_mean", "return_min", "return_max",
+                 "shadow_return_mean", "episode_length_mean", "samples", "total_samples")
+
+
+class Killed(Exception):
+    """Stands for SIGKILL at one moment of an epoch."""
+
+
+def _row(epoch):
+    return {**dict.fromkeys(EPOCH_FIELDS, 0.0), "epoch": epoch, "return_mean": 10.0 * epoch}
+
+
+def test_one_writer_the_holder_named_and_a_dead_holder_no_lock(tmp_path):
+    first, second = RunDir(str(tmp_path / "run")), RunDir(str(tmp_path / "run"))
+    first.lock("train ppo seed 3")
+    with pytest.raises(RunDirError, match=rf"in use by pid {os.getpid()} on .*\(train ppo "
+                                          r"seed 3, since "):
+        second.lock("train ppo seed 3")
+    assert "train ppo seed 3" in second.holder()
+    with pytest.raises(RunDirError, match="in use by pid"):
+        second.check({"algo": "ppo"})
+    first.unlock()
+    assert second.holder() is None
+    code = ("import os, signal\nfrom rl_agent.run_dir import RunDir\n"
+            f"RunDir({str(tmp_path / 'dead')!r}).lock('doomed')\n"
+            "os.kill(os.getpid(), signal.SIGKILL)\n")
+    assert subprocess.run([sys.executable, "-c", code], timeout=60).returncode == -9
+    dead = RunDir(str(tmp_path / "dead"))
+    assert "doomed" in open(dead.lock_file, encoding="utf-8").read()   # the file stays …
+    assert dead.holder() is None                                       # … but holds nothing
+    dead.lock("next")
+
+
+def test_a_damaged_line_is_kept_aside_and_later_rows_survive(tmp_path):
+    run = RunDir(str(tmp_path / "run"))
+    os.makedirs(run.path)
+    with open(run.metrics_file, "w", encoding="utf-8") as handle:
+        handle.write(json.dumps(_row(1)) + "\n" + '{"epoch": 2, "retu\x00\n'
+                     + json.dumps(_row(3)) + "\n" + json.dumps(_row(4)) + "\n" + '{"epo')
+    assert [r["epoch"] for r in run.read_metrics()] == [1, 3, 4]
+    assert run.repair_metrics(3) == (2, [2])
+    assert [r["epoch"] for r in run.read_metrics()] == [1, 3]
+    assert open(run.damaged_file, encoding="utf-8").read().splitlines() == [
+        '{"epoch": 2, "retu\x00', '{"epo']
+    assert run.damaged_lines() == []
+
+
+def test_a_row_without_its_checkpoint_is_dropped_and_a_missing_last_row_restored(tmp_path):
+    run = RunDir(str(tmp_path / "run"))
+    os.makedirs(run.path)
+    run.append_metrics(_row(1))                 # killed before the first checkpoint
+    assert run.repair_metrics(0) == (0, [])
+    assert run.read_metrics() == []
+    run.append_metrics(_row(1))
+    assert run.repair_metrics(2, last_row=_row(2)) == (0, [])    # killed before appending 2
+    assert [r["epoch"] for r in run.read_metrics()] == [1, 2]
+
+
+def _trainer(path, epochs, fail=None):
+    config = configs.override(configs.load("trpoSwingup"),
+                              {"episodes_per_update": 2, "train_v_iters": 3})
+    env = tasks.VecTaskEnv("CartpoleStabShort-v0", 2, seed=1)
+    agent = ALGORITHM_CLASSES["trpo"](config, env.spec.observation_size, 1, seed=1)
+    run = RunDir(path)
+    run.describe({"algo": "trpo"})
+    if fail is not None:
+        fail(run)
+    return Trainer(agent, env, run, epochs, progress=lambda line: None)
+
+
+def _kill_at(phase, epoch=2):
+    """A RunDir patch that raises Killed at ``phase`` of epoch ``epoch``."""
+    def patch(run):
+        save, append = run.save_checkpoint, run.append_metrics
+
+        def save_checkpoint(state):
+            if state["epoch"] == epoch and phase == "before checkpoint":
+                raise Killed
+            if state["epoch"] == epoch and phase == "checkpoint half written":
+                with open(run.checkpoint_file + ".tmp", "wb") as handle:
+                    handle.write(b"PK\x03\x04 torn")
+                raise Killed
+            save(state)
+            if state["epoch"] == epoch and phase == "after checkpoint":
+                raise Killed
+
+        def append_metrics(row):
+            if row["epoch"] == epoch and phase == "row half written":
+                with open(run.metrics_file, "a", encoding="utf-8") as handle:
+                    handle.write(json.dumps(row)[:25])
+                raise Killed
+            append(row)
+            if row["epoch"] == epoch and phase == "after row":
+                raise Killed
+
+        run.save_checkpoint, run.append_metrics = save_checkpoint, append_metrics
+    return patch
+
+
+@pytest.mark.parametrize("phase", ["before checkpoint", "checkpoint half written",
+                                   "after checkpoint", "row half written", "after row"])
+def test_a_kill_at_any_moment_of_an_epoch_loses_and_repeats_nothing(tmp_path, phase):
+    whole = _trainer(str(tmp_path / "whole"), 3).run()
+    with pytest.raises(Killed):
+        _trainer(str(tmp_path / "cut"), 3, _kill_at(phase)).run()
+    _trainer(str(tmp_path / "cut"), 3).run()
+    resumed = RunDir(str(tmp_path / "cut")).read_metrics()
+    assert [[r[k] for k in DETERMINISTIC] for r in resumed] == \
+        [[r[k] for k in DETERMINISTIC] for r in whole]
