@@ -165,6 +165,9 @@ class RemotePlants:
                          lambda: f"{self._silent(indices, 1)} (initial state after reset)")
         for i in indices:
             self.state[i] = self._pending[i].pop(0)
+            if not np.isfinite(self.state[i]).all():
+                raise JobError(f"plant {self.namespaces[i]} sent a non-finite initial state "
+                               f"{self.state[i]}")
         return self.state[list(indices)]
 
     def _collect(self, i, count):
@@ -194,6 +197,10 @@ class RemotePlants:
         for i in commanded:
             trajectory[1:, i] = self._pending[i][:ticks]
             del self._pending[i][:ticks]
+        if not np.isfinite(trajectory).all():
+            i = int(np.flatnonzero(~np.isfinite(trajectory).all(axis=(0, 2)))[0])
+            raise JobError(f"plant {self.namespaces[i]} sent a non-finite state "
+                           f"{trajectory[:, i][~np.isfinite(trajectory[:, i]).all(axis=1)][0]}")
         self.state = trajectory[-1].copy()
         return trajectory
 

@@ -11,6 +11,7 @@ from typing import Protocol, Tuple, runtime_checkable
 import numpy as np
 
 from intrinsic_reward.methods import METHODS, IntrinsicRewarder, scale_at
+from rl_agent.finite import require_finite
 
 INTRINSIC_CHOICES = ("none",) + METHODS
 
@@ -51,6 +52,13 @@ class ScheduledSource:
     def scale(self):
         return scale_at(self.base_scale, self.decay, self.epoch)
 
+    @staticmethod
+    def checked(source, r_im, r_aug, scale):
+        """(r_im, r_aug, C), once both are usable numbers (``rl_agent.finite``)."""
+        require_finite(f"{source}: r_im", r_im)
+        require_finite(f"{source}: r_aug", r_aug)
+        return r_im, r_aug, scale
+
 
 class LocalIntrinsic(ScheduledSource):
     """R_im computed in this process."""
@@ -63,7 +71,7 @@ class LocalIntrinsic(ScheduledSource):
     def augment(self, obs, actions, next_obs, r_ex):
         scale = self.scale
         r_im, r_aug = self.rewarder(obs, actions, next_obs, r_ex, scale)
-        return r_im, r_aug, scale
+        return self.checked(f"intrinsic model ({self.method})", r_im, r_aug, scale)
 
     def state_dict(self):
         return self.rewarder.state_dict()

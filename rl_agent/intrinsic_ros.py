@@ -72,4 +72,4 @@ class RosIntrinsic(ScheduledSource):
         if len(r_im) != len(r_ex):
             raise JobError(f"intrinsic reward node answered batch {batch_id} with "
                            f"{len(r_im)} rows for {len(r_ex)}")
-        return r_im, r_aug, scale
+        return self.checked(f"intrinsic reward node, batch {batch_id}", r_im, r_aug, scale)

@@ -19,6 +19,7 @@ from cartpole_sim.ros_common.params import (ParameterError, ParamSpec, StartupEr
 from cartpole_sim.ros_common.process import JobError, run_job
 from rl_agent import config as configs
 from rl_agent.algorithms.registry import ALGORITHM_CLASSES, ON_POLICY
+from rl_agent.finite import NonFiniteError
 from rl_agent.intrinsic import INTRINSIC_CHOICES, LocalIntrinsic
 from rl_agent.metrics import EPOCH_FIELDS, default_run_dir
 from rl_agent.run_dir import RunDir, RunDirError
@@ -171,7 +172,7 @@ def train(node, executor):
                       publish=lambda row: publisher.publish(epoch_message(row)))
     try:
         trainer.run()
-    except RunDirError as error:
+    except (RunDirError, NonFiniteError) as error:
         raise JobError(str(error)) from None
     print(f"train: done; checkpoint {run_dir.checkpoint_file}, metrics {run_dir.metrics_file}",
           flush=True)

@@ -9,6 +9,7 @@ from typing import Optional, Protocol, runtime_checkable
 import numpy as np
 
 from cartpole_sim.tasks import VecTaskEnv
+from rl_agent.finite import NonFiniteError, require_finite_state, require_finite_statistics
 from rl_agent.intrinsic import IntrinsicSource
 from rl_agent.metrics import epoch_row
 from rl_agent.run_dir import RunDirError
@@ -102,9 +103,17 @@ class Trainer:
 
     def checkpoint(self, row):
         """Commit the epoch: the state with its metrics ``row`` (restored from here if a
-        kill comes before the row reaches metrics.jsonl)."""
+        kill comes before the row reaches metrics.jsonl). A non-finite number in either
+        stops the run before it replaces the last good checkpoint."""
+        state = self.agent.state_dict()
+        try:
+            require_finite_statistics(f"epoch {self.epoch}", row)
+            require_finite_state(f"epoch {self.epoch}: the agent's state", state)
+        except NonFiniteError as error:
+            raise NonFiniteError(f"{error}; the checkpoint of epoch {self.epoch - 1} "
+                                 "stays") from None
         self.run_dir.save_checkpoint({
-            "agent": self.agent.state_dict(), "epoch": self.epoch,
+            "agent": state, "epoch": self.epoch,
             "total_samples": self.total_samples, "wall_time": self.wall_time,
             "env_random_state": self.env.random_state(), "row": row})
 
@@ -118,7 +127,11 @@ class Trainer:
         while self.epoch < self.epochs:
             if self.agent.intrinsic is not None:
                 self.agent.intrinsic.set_epoch(self.epoch)
-            result = self.agent.run_epoch(self.env)
+            try:
+                result = self.agent.run_epoch(self.env)
+            except NonFiniteError as error:
+                raise NonFiniteError(f"epoch {self.epoch + 1}: {error}; the checkpoint of "
+                                     f"epoch {self.epoch} stays") from None
             self.epoch += 1
             session_epochs += 1
             self.total_samples += result.samples

@@ -19,7 +19,7 @@ CORE = (
     "cartpole_sim.controller", "cartpole_sim.gym_env", "cartpole_sim.sim_vs_real",
     "intrinsic_reward.methods", "intrinsic_reward.nets", "intrinsic_reward.optim",
     "rl_agent.algorithms.", "rl_agent.trainer", "rl_agent.run_dir", "rl_agent.metrics",
-    "rl_agent.config", "rl_agent.intrinsic",
+    "rl_agent.config", "rl_agent.intrinsic", "rl_agent.finite",
     "rl_agent.recording.format", "rl_agent.recording.definitions",
     "rl_agent.recording.writer", "rl_agent.recording.reader", "rl_agent.recording.salvage",
 )

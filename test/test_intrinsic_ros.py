@@ -4,6 +4,7 @@ dead IM node is a clear timeout error."""
 import json
 
 import numpy as np
+import torch
 from std_msgs.msg import Float64MultiArray
 
 from intrinsic_reward import protocol
@@ -115,3 +116,31 @@ def test_a_dead_im_node_gives_a_timeout_error(ros_launch, tmp_path):
     error = train.stderr().strip().splitlines()[-1]
     assert error.startswith("train: error: intrinsic reward node") and "3 s" in error
     assert "Traceback" not in train.output()
+
+
+def test_a_non_finite_answer_stops_the_run_and_keeps_the_good_checkpoint(
+        ros_launch, ros_node, tmp_path):
+    """A fake IM node answers epoch 1 well and then 1e308: the run stops with one line
+    naming the node and the batch; the checkpoint stays at epoch 1."""
+    fake = ros_node("fake_im", namespace="/train")
+    publisher = fake.node.create_publisher(Float64MultiArray, "/train/rewards", 10)
+
+    def answer(msg):
+        batch = protocol.unpack_transitions(msg)
+        r_ex = batch["r_ex"]
+        r_im = np.full(len(r_ex), 0.01 if batch["batch_id"] == 0 else 1e308)
+        publisher.publish(protocol.pack_rewards(batch["batch_id"], r_ex, r_im, r_ex + r_im))
+
+    fake.node.create_subscription(Float64MultiArray, "/train/transitions", answer, 10)
+    out = tmp_path / "r"
+    train = _train(ros_launch, out, "train", algo="ppo", transport="local",
+                   intrinsic="prediction_error", epochs=3)
+    fake.spin_until(lambda: train.returncode is not None, timeout=TRAIN_TIMEOUT,
+                    message="train to end")
+    assert train.returncode == 1, train.output()
+    error = train.stderr().strip()
+    assert error == ("train: error: epoch 2: intrinsic reward node, batch 1: r_im holds 1e+308 "
+                     "(entry 0); numbers must be finite and within ±1e+09; the checkpoint of "
+                     "epoch 1 stays"), error
+    assert [row["epoch"] for row in _metrics(out)] == [1]
+    assert torch.load(out / "checkpoint.pt", weights_only=True)["epoch"] == 1

@@ -1,15 +1,20 @@
-"""Integrity of a run directory (issue 11): one writer, and metrics that never lose or
-duplicate a row whatever moment a kill comes at."""
+"""Integrity of a run (issue 11): one writer per run directory, metrics that never lose or
+duplicate a row whatever moment a kill comes at, no non-finite number in a checkpoint."""
 import json
 import os
+import re
 import subprocess
 import sys
 
+import numpy as np
 import pytest
+import torch
 
 from cartpole_sim import tasks
 from rl_agent import config as configs
 from rl_agent.algorithms.registry import ALGORITHM_CLASSES
+from rl_agent.finite import NonFiniteError
+from rl_agent.intrinsic import LocalIntrinsic
 from rl_agent.metrics import EPOCH_FIELDS
 from rl_agent.run_dir import RunDir, RunDirError
 from rl_agent.trainer import Trainer
@@ -123,3 +128,66 @@ def test_a_kill_at_any_moment_of_an_epoch_loses_and_repeats_nothing(tmp_path, ph
     resumed = RunDir(str(tmp_path / "cut")).read_metrics()
     assert [[r[k] for k in DETERMINISTIC] for r in resumed] == \
         [[r[k] for k in DETERMINISTIC] for r in whole]
+
+
+def test_usable_numbers():
+    from rl_agent.finite import require_finite, require_finite_state
+    require_finite("r", [0.0, -1e9, 1e9, 3.5])
+    for bad, shown in ((float("nan"), "nan"), (float("inf"), "inf"), (1e308, "1e+308"),
+                       (-2e9, "-2000000000.0")):
+        with pytest.raises(NonFiniteError, match=rf"^r holds {re.escape(shown)} \(entry 1\)"):
+            require_finite("r", [1.0, bad, 2.0])
+    state = {"policy": {"w": torch.zeros(3)}, "buffer": [torch.ones(2), {"x": 1.5}]}
+    require_finite_state("s", state)
+    state["buffer"][0][1] = float("nan")
+    with pytest.raises(NonFiniteError, match=r"^s: buffer\[0\] holds non-finite values$"):
+        require_finite_state("s", state)
+
+
+class _Poison:
+    """The intrinsic model's rewards from its ``at``-th batch on replaced by ``value``."""
+
+    def __init__(self, rewarder, at, value):
+        self.rewarder, self.at, self.value, self.calls = rewarder, at, value, 0
+
+    def __call__(self, obs, actions, next_obs, r_ex, scale):
+        self.calls += 1
+        r_im, r_aug = self.rewarder(obs, actions, next_obs, r_ex, scale)
+        if self.calls >= self.at:
+            r_im = np.full_like(r_im, self.value)
+        return r_im, r_aug
+
+    def state_dict(self):
+        return self.rewarder.state_dict()
+
+
+@pytest.mark.parametrize("value", [float("nan"), 1e308])
+def test_a_non_finite_reward_stops_the_run_and_the_good_checkpoint_stays(tmp_path, value):
+    trainer = _trainer(str(tmp_path / "run"), 4)
+    source = LocalIntrinsic("prediction_error", 5, 1, seed=0)
+    source.rewarder = _Poison(source.rewarder, 3, value)
+    trainer.agent.intrinsic = source
+    with pytest.raises(NonFiniteError, match=r"^epoch 3: intrinsic model \(prediction_error\): "
+                                             r"r_im holds .*; the checkpoint of epoch 2 stays$"):
+        trainer.run()
+    assert trainer.run_dir.load_checkpoint()["epoch"] == 2
+    assert [r["epoch"] for r in trainer.run_dir.read_metrics()] == [1, 2]
+
+
+def test_a_non_finite_parameter_never_reaches_the_checkpoint(tmp_path):
+    trainer = _trainer(str(tmp_path / "run"), 3)
+    run_epoch = trainer.agent.run_epoch
+
+    def poisoned(env):
+        result = run_epoch(env)
+        if trainer.epoch == 1:              # during epoch 2
+            with torch.no_grad():
+                trainer.agent.policy.log_std.fill_(float("inf"))
+        return result
+
+    trainer.agent.run_epoch = poisoned
+    with pytest.raises(NonFiniteError, match=r"^epoch 2: the agent's state: policy\.log_std "
+                                             r"holds non-finite values; the checkpoint of "
+                                             r"epoch 1 stays$"):
+        trainer.run()
+    assert trainer.run_dir.load_checkpoint()["epoch"] == 1

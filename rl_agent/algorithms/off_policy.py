@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from rl_agent.algorithms.replay_buffer import ReplayBuffer
+from rl_agent.finite import require_finite_statistics
 from rl_agent.trainer import EpochResult
 
 
@@ -137,6 +138,7 @@ class OffPolicyAgent:
                 intrinsic += time.perf_counter() - start
                 statistics.append(self.update(batch, rewards))
                 self.updates += 1
+                require_finite_statistics(f"update {self.updates}", statistics[-1])
             self.after_step()
         return intrinsic
 

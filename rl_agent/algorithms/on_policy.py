@@ -14,6 +14,7 @@ from rl_agent.algorithms.advantages import gae
 from intrinsic_reward.nets import gaussian_log_prob
 from rl_agent.algorithms.networks import GaussianPolicy, ValueFunction
 from rl_agent.algorithms.rollout import collect_episodes
+from rl_agent.finite import require_finite, require_finite_statistics
 from rl_agent.trainer import EpochResult
 
 
@@ -128,6 +129,7 @@ class OnPolicyAgent:
     def update(self, rollout, intrinsic=None):
         """One epoch's update from a rollout; returns the update's statistics."""
         advantages, targets = self.advantages(rollout, intrinsic)
+        require_finite("advantages", advantages)
         obs = torch.as_tensor(rollout.obs, dtype=torch.float32)
         actions = torch.as_tensor(rollout.actions, dtype=torch.float32)
         old_log_probs = torch.as_tensor(rollout.log_probs, dtype=torch.float32)
@@ -143,6 +145,7 @@ class OnPolicyAgent:
         if len(losses) > 1:
             statistics["value_loss_im"] = losses[1]
         statistics["policy_std"] = float(torch.exp(self.policy.log_std.detach()).mean())
+        require_finite_statistics("policy and value update", statistics)
         return statistics
 
     def update_policy(self, obs, actions, old_log_probs, advantages):
