@@ -359,3 +359,47 @@ def test_paced_keeps_the_recorded_spacing_scaled_by_rate():
     assert slept == [0.25, 0.75]
     slept.clear()
     assert list(paced(messages, 0.0, clock, sleep)) == messages and slept == []
+
+
+CHUNK_DATA_OFFSET = 9 + 8 + 8 + 8 + 4 + 4 + len("zstd") + 8   # record head, chunk fields
+
+
+def test_recover_skips_a_damaged_chunk_and_says_what_was_lost(tmp_path):
+    source = str(tmp_path / "killed.mcap")
+    sent, ends = killed_writer_bag(source)
+    whole = bytearray(open(source, "rb").read())
+    for name, position, messages in (("data", ends[0] + CHUNK_DATA_OFFSET + 3, 10),
+                                     ("length", ends[0] + 5, None)):
+        damaged = bytearray(whole)
+        damaged[position] ^= 0xFF                # chunk 2: its compressed data or length
+        path = tmp_path / f"damaged_{name}.mcap"
+        path.write_bytes(damaged)
+        assert [m.data for m in flushed_messages(str(path))] == sent[:10] + sent[20:40]
+        out = str(tmp_path / f"recovered_{name}.mcap")
+        report = recover(str(path), out)
+        assert report.messages == 30 and len(report.lost) == 1, str(report)
+        span = report.lost[0]
+        assert (span.start, span.messages, span.first_time, span.last_time) == \
+            (ends[0], messages, 1010, 1019), span
+        assert span.end == ends[1] and "a chunk is damaged: " in span.reason
+        assert f"; lost {'10 ' if messages else ''}messages logged 0.000–0.000 s (bytes " \
+            f"{ends[0]}–{ends[1]}: a chunk is damaged" in str(report)
+        with BagReader(out) as reader:
+            assert [m.data for m in reader.messages()] == sent[:10] + sent[20:40]
+            assert reader.damage() == []
+
+
+def test_a_damaged_complete_bag_is_refused_by_its_readers(tmp_path):
+    path = str(tmp_path / "run.mcap")
+    write_sample_bag(path, "zstd")
+    data = bytearray(open(path, "rb").read())
+    start = data.index(b"zstd") - 9 - 28           # the first chunk's record
+    data[start + CHUNK_DATA_OFFSET + 20] ^= 0xFF
+    open(path, "wb").write(bytes(data))
+    with BagReader(path) as reader:
+        with pytest.raises(BagError, match=rf"^{re.escape(path)} is damaged: 100 messages "
+                                           r"logged .* a chunk is damaged: .*; ros2 run "
+                                           r"rl_agent recover .* OUT.mcap keeps the rest$"):
+            reader.require_sound()
+    with pytest.raises(BagError, match="is damaged"):
+        read_run_metrics(path)

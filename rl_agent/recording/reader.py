@@ -9,6 +9,7 @@ from mcap.writer import MCAP0_MAGIC as MCAP_MAGIC
 
 from rl_agent.recording.format import (BagError, BagMessage, TopicRecord, check_file,
                                        first_line, parse_qos_profiles)
+from rl_agent.recording.salvage import RecordScan
 
 
 def _topic_record(channel, schema, count):
@@ -49,7 +50,7 @@ class BagReader:
                            f"with: ros2 run rl_agent recover {self.path} OUT.mcap")
         self._file.seek(0)
         try:
-            self._reader = make_reader(self._file)
+            self._reader = make_reader(self._file, validate_crcs=True)
             self.header = self._reader.get_header()
             summary = self._reader.get_summary()
         except (McapError, ValueError, struct.error, EOFError) as error:
@@ -81,6 +82,23 @@ class BagReader:
                                  message.data)
         except (McapError, ValueError, struct.error, EOFError) as error:
             raise BagError(f"{self.path} is damaged ({first_line(error)})") from None
+
+    def damage(self):
+        """What of the bag cannot be read (``salvage.LostSpan`` s, [] for a sound bag):
+        a full read that checks every chunk."""
+        scan = RecordScan(self.path)
+        for _ in scan:
+            pass
+        return scan.lost
+
+    def require_sound(self):
+        """BagError saying what is damaged and how to keep the rest, unless the bag is
+        sound."""
+        lost = self.damage()
+        if lost:
+            raise BagError(f"{self.path} is damaged: {lost[0]}"
+                           + (f" and {len(lost) - 1} more place(s)" if len(lost) > 1 else "")
+                           + f"; ros2 run rl_agent recover {self.path} OUT.mcap keeps the rest")
 
     def decoder(self, topic):
         """A function from a serialized message of ``topic`` to a Python object with its

@@ -133,6 +133,10 @@ def replay(node, executor):
     except BagError as error:
         raise JobError(str(error)) from None
     with reader:
+        try:
+            reader.require_sound()
+        except BagError as error:
+            raise JobError(str(error)) from None
         player = Player(node, reader, selection, params["timeout"])
         player.wait_for_subscribers(params["wait_for_subscribers"], executor)
         rate = params["rate"]

@@ -57,6 +57,7 @@ def read_run_metrics(path):
     message of its ``<agent>/metrics/epoch`` topic (Float64MultiArray; field names from
     the message's first dimension label, else the bag's ``epoch_fields``)."""
     with BagReader(path) as reader:
+        reader.require_sound()
         description, fields = run_metadata(reader.metadata)
         if not isinstance(description, dict):
             raise BagError(f"{path} has no run description (record it with "

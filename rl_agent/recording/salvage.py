@@ -1,24 +1,125 @@
-"""Salvaging a bag cut off by a kill or a power loss (what ``mcap recover`` does):
-:class:`RecordScan` reads it as it is, :func:`recover` rewrites it into a complete bag."""
+"""Salvaging a bag cut off by a kill or a power loss, or damaged on disk (what ``mcap
+recover`` does): :class:`RecordScan` reads it as it is, skipping damaged records and
+resynchronising on the next readable one; :func:`recover` rewrites it into a complete
+bag and says what was lost."""
+import io
+import mmap
 import os
-from dataclasses import dataclass
-from typing import Optional
+import re
+import struct
+from dataclasses import dataclass, field
+from typing import List, Optional
 
-from mcap.exceptions import EndOfFile
-from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
+from mcap.opcode import Opcode
+from mcap.records import (Channel, Chunk, DataEnd, Footer, Header, Message, MessageIndex,
+                          Metadata, Schema)
 from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.writer import MCAP0_MAGIC as MCAP_MAGIC
 
 from rl_agent.recording.format import ROSBAG2_RECORD, BagError, BagMessage, check_file, first_line
 from rl_agent.recording.writer import BagWriter
 
 
+RECORD_HEAD = struct.Struct("<BQ")           # opcode, length of every MCAP record
+CHUNK_TIMES = struct.Struct("<QQ")           # a chunk's first two fields: message start, end
+RESYNC_OPCODES = re.compile(rb"[\x06\x0c\x0f]")   # chunk, metadata, data end: where to resume
+
+
+@dataclass(frozen=True)
+class LostSpan:
+    """Bytes of a bag that could not be read: where, why, and what they held when their
+    chunk's header and message indexes say so (``messages`` None: unknown)."""
+
+    start: int
+    end: int
+    reason: str
+    messages: Optional[int] = None
+    first_time: Optional[int] = None
+    last_time: Optional[int] = None
+
+    def __str__(self):
+        what = f"{self.messages} messages" if self.messages is not None else "messages"
+        when = "" if self.first_time is None else \
+            f" logged {self.first_time * 1e-9:.3f}–{self.last_time * 1e-9:.3f} s"
+        return f"{what}{when} (bytes {self.start}–{self.end}: {self.reason})"
+
+
+def _record_at(data, pos):
+    """(record or None for an unknown type, end) of the record at ``pos``; None when it
+    runs past the end of the file (cut off); raises on a damaged record, chunks included
+    (their CRC is checked)."""
+    if pos + RECORD_HEAD.size > len(data):
+        return None
+    opcode, length = RECORD_HEAD.unpack_from(data, pos)
+    end = pos + RECORD_HEAD.size + length
+    if end > len(data):
+        return None
+    if opcode not in tuple(Opcode):
+        return None, end
+    stream = StreamReader(io.BytesIO(data[pos:end]), skip_magic=True, emit_chunks=True,
+                          validate_crcs=True)
+    record = next(stream.records)
+    if isinstance(record, Chunk):
+        breakup_chunk(record, validate_crc=True)
+    return record, end
+
+
+def _resync(data, start):
+    """The offset of the first readable chunk, metadata or data-end record after
+    ``start``, or None."""
+    for match in RESYNC_OPCODES.finditer(data, start):
+        try:
+            found = _record_at(data, match.start())
+        except Exception:  # noqa: BLE001 - not a record boundary: keep looking
+            continue
+        if found is not None and isinstance(found[0], (Chunk, Metadata, DataEnd)):
+            return match.start()
+    return None
+
+
+def _lost(data, pos, why):
+    """The LostSpan of a damaged record at ``pos`` and where reading may resume (after
+    its message indexes when they are readable, else the next readable record)."""
+    opcode, length = RECORD_HEAD.unpack_from(data, pos)
+    end = pos + RECORD_HEAD.size + length
+    first = last = messages = None
+    if opcode == Opcode.CHUNK and pos + RECORD_HEAD.size + CHUNK_TIMES.size <= len(data):
+        first, last = CHUNK_TIMES.unpack_from(data, pos + RECORD_HEAD.size)
+    resume = None
+    if opcode == Opcode.CHUNK and end <= len(data):
+        # the message indexes after a chunk say how many messages it held
+        count, at = 0, end
+        while True:
+            try:
+                found = _record_at(data, at)
+            except Exception:  # noqa: BLE001 - the indexes end here
+                break
+            if found is None or not isinstance(found[0], MessageIndex):
+                break
+            count += len(found[0].records)
+            at = found[1]
+        if at > end:
+            messages, resume = count, at
+    if resume is None:
+        resume = _resync(data, pos + 1)
+    if first is not None and not first <= last:
+        first = last = None
+    kind = Opcode(opcode).name.lower() if opcode in tuple(Opcode) else "record"
+    reason = f"a {kind} is damaged: {why}"
+    span = LostSpan(pos, resume if resume is not None else len(data), reason, messages,
+                    first, last)
+    return span, resume
+
+
 class RecordScan:
-    """The records of an MCAP file in file order, up to its data end or up to the first
-    record that is cut off or damaged (a bag whose writer was killed): header, schemas,
-    channels, messages of every complete chunk, metadata. After iterating,
-    :attr:`complete` says whether the data end was reached, :attr:`good_bytes` how many
-    bytes were readable, :attr:`problem` what stopped the scan (None when complete),
-    :attr:`compression` the compression of the first chunk ("none" if none)."""
+    """The records of an MCAP file in file order: header, schemas, channels, messages of
+    every readable chunk, metadata, up to its data end or the point where the file is cut
+    off (a bag whose writer was killed). A damaged chunk or record is skipped: reading
+    resumes at the next readable one, and :attr:`lost` lists what was skipped. After
+    iterating, :attr:`complete` says whether the data end was reached,
+    :attr:`good_bytes` how many bytes were readable before the cut, :attr:`problem` what
+    ended the scan (None when complete), :attr:`compression` the compression of the first
+    chunk ("none" if none)."""
 
     def __init__(self, path):
         self.path = os.fspath(path)
@@ -27,35 +128,48 @@ class RecordScan:
         self.good_bytes = 0
         self.problem = None
         self.compression = "none"
+        self.lost = []
         self.size = os.path.getsize(self.path)
 
     def __iter__(self):
-        first_chunk = True
-        with open(self.path, "rb") as handle:
-            records = StreamReader(handle, emit_chunks=True, validate_crcs=True).records
+        with open(self.path, "rb") as handle, \
+                mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ) as data:
+            if data[:len(MCAP_MAGIC)] != MCAP_MAGIC:
+                self.problem = "it does not start with the MCAP magic"
+                return
+            pos = self.good_bytes = len(MCAP_MAGIC)
+            first_chunk = True
             while True:
                 try:
-                    record = next(records)
-                    inner = [record]
-                    if isinstance(record, Chunk):
-                        inner = breakup_chunk(record, validate_crc=True)
-                        if first_chunk:
-                            self.compression = record.compression or "none"
-                            first_chunk = False
-                except StopIteration:
+                    found = _record_at(data, pos)
+                    why = None if found is not None or _resync(data, pos + 1) is None \
+                        else "its length runs past the end of the file"
+                except Exception as error:  # noqa: BLE001 - any damage: skip to the next
+                    why = first_line(error)
+                if why is not None:
+                    span, resume = _lost(data, pos, why)
+                    self.lost.append(span)
+                    if resume is None:
+                        self.problem = f"nothing readable after byte {pos}"
+                        return
+                    pos = resume
+                    continue
+                if found is None:               # the writer was killed while writing it
                     self.problem = "it ends before its summary"
                     return
-                except Exception as error:  # noqa: BLE001 - any damage ends the salvage
-                    self.problem = "it ends before its summary" \
-                        if isinstance(error, EndOfFile) and handle.tell() == self.size \
-                        else f"a record is cut off or damaged: {first_line(error)}"
-                    return
+                record, pos = found
                 if isinstance(record, (DataEnd, Footer)):
                     self.complete = True
                     self.good_bytes = self.size
                     return
-                self.good_bytes = handle.tell()
-                yield from inner
+                self.good_bytes = pos
+                if isinstance(record, Chunk):
+                    if first_chunk:
+                        self.compression = record.compression or "none"
+                        first_chunk = False
+                    yield from breakup_chunk(record, validate_crc=True)
+                elif record is not None:
+                    yield record
 
 
 def flushed_messages(path):
@@ -83,12 +197,14 @@ class RecoveryReport:
     good_bytes: int
     size: int
     problem: Optional[str]
+    lost: List[LostSpan] = field(default_factory=list)
 
     def __str__(self):
         state = "complete" if self.complete else f"incomplete: {self.problem}"
         if not self.complete and self.good_bytes < self.size:
             state += f" (the {self.size - self.good_bytes} bytes from byte {self.good_bytes} on)"
-        return f"{self.messages} messages on {self.topics} topics recovered; source {state}"
+        lost = "".join(f"; lost {span}" for span in self.lost)
+        return f"{self.messages} messages on {self.topics} topics recovered; source {state}{lost}"
 
 
 def recover(source, destination):
@@ -141,4 +257,4 @@ def recover(source, destination):
             os.remove(temporary)
         raise
     return RecoveryReport(writer.message_count, len(writer.topics), scan.complete,
-                          scan.good_bytes, scan.size, scan.problem)
+                          scan.good_bytes, scan.size, scan.problem, scan.lost)
