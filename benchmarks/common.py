@@ -14,13 +14,11 @@ from cartpole_sim.ros_common.ament import ensure_ament_prefix_path  # noqa: E402
 ensure_ament_prefix_path()     # what the entry points do: the ament index needs the venv
 
 import contextlib  # noqa: E402
-import fcntl  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
-import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -30,7 +28,6 @@ ROOT = Path(__file__).resolve().parent.parent
 RESULTS_DIR = ROOT / "benchmarks" / "results"
 PREFERRED_DOMAINS = range(90, 100)        # the benchmarks' own ROS domains first …
 ALL_DOMAINS = range(1, 102)               # … then any of test/conftest.py's free ones
-DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "quanser_im_ros_domains"
 SIM_READY_TIMEOUT = 60.0                  # s; generous, the machine is shared
 THESIS_CONFIGS = {"trpo": "trpoSwingup", "ppo": "ppoSwingupNormal3"}
 
@@ -162,16 +159,9 @@ def write_results(name, data):
 def acquire_ros_domain():
     """(domain, lock handle): a ROS_DOMAIN_ID no other run holds, with the flock scheme of
     test/conftest.py (so tests and benchmarks never share one). Keep the handle open."""
-    DOMAIN_LOCK_DIR.mkdir(exist_ok=True)
-    candidates = list(PREFERRED_DOMAINS) + [d for d in ALL_DOMAINS if d not in PREFERRED_DOMAINS]
-    for domain in candidates:
-        handle = open(DOMAIN_LOCK_DIR / f"{domain}.lock", "w")
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            return domain, handle
-        except OSError:
-            handle.close()
-    raise RuntimeError(f"no free ROS domain in {ALL_DOMAINS.start}..{ALL_DOMAINS.stop - 1}")
+    from cartpole_sim.ros_common.domains import acquire_domain
+    return acquire_domain(list(PREFERRED_DOMAINS)
+                          + [d for d in ALL_DOMAINS if d not in PREFERRED_DOMAINS])
 
 
 class SimProcesses:

@@ -11,6 +11,8 @@ import struct
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from cartpole_sim.ros_common.names import topic_name
+
 # --- plant time -----------------------------------------------------------------------------
 
 TICKS_PER_SECOND = 500                       # physics.DT = 1/500 s
@@ -59,6 +61,38 @@ STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STATE_QOS_DEPTH,
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=COMMAND_QOS_DEPTH,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
+
+
+UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"     # rmw's name of a node not discovered yet
+
+
+def node_names(endpoints):
+    """'/ns/name, …' of the nodes behind endpoint infos (``get_publishers_info_by_topic``)."""
+    return ", ".join(sorted(
+        f"{e.node_namespace.rstrip('/')}/{e.node_name}"
+        if e.node_name and e.node_name != UNKNOWN_NODE else "a node not known by name yet"
+        for e in endpoints))
+
+
+def sharing_problem(node, namespace):
+    """Why the plant in ``namespace`` is not one plant with one commander, or None: DESIGN
+    §3's isolation, from the ROS graph as ``node`` sees it (its own endpoints count, so a
+    plant and its commander each see exactly one of everything)."""
+    states = topic_name(namespace, JOINT_STATES_TOPIC)
+    commands = topic_name(namespace, CMD_VOLTAGE_TOPIC)
+    reset = topic_name(namespace, RESET_SERVICE)
+    plants = node.get_publishers_info_by_topic(states)
+    if len(plants) > 1:
+        return (f"{len(plants)} plants publish {states} ({node_names(plants)}); a namespace "
+                "holds one plant")
+    commanders = node.get_publishers_info_by_topic(commands)
+    if len(commanders) > 1:
+        return (f"{len(commanders)} commanders publish {commands} ({node_names(commanders)});"
+                " a plant has exactly one")
+    clients = node.count_clients(reset)
+    if clients > 1:
+        return f"{clients} clients drive {reset}; a plant has exactly one commander"
+    return None
 
 
 def reset_tick(response_message):

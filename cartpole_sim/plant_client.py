@@ -24,6 +24,11 @@ from cartpole_sim.ros_common.waiting import spin_until
 TRANSPORTS = ("ros", "local")      # plants over ROS, or the same number in-process
 PLANTS_DEFAULT = ["/cartpole"]
 PARAMETER_RESEND_SEC = 2.0          # a parameter request unanswered this long is sent again
+SHARING_CHECK_PERIOD = 20           # commands between checks that each plant is alone
+# A killed process's endpoints stay in the ROS graph until its DDS participant lease ends
+# (Fast DDS: 20 s), e.g. a resumed run's own killed predecessor: at connect, a sharing
+# problem must outlive this before it is taken for a live second commander.
+SHARING_SETTLE_SEC = 30.0
 
 
 class PlantTimeoutError(JobError):
@@ -60,6 +65,7 @@ class RemotePlants:
             Trigger, topic_name(ns, contract.RESET_SERVICE))
             for ns in self.namespaces]
         self._parameter_clients = None
+        self._commands = 0
 
     # -- connection -----------------------------------------------------------------------
     def _spin_until(self, done, what):
@@ -89,7 +95,36 @@ class RemotePlants:
             for ns in self.namespaces]
         for ns, client in zip(self.namespaces, self._parameter_clients):
             self._spin_until(client.service_is_ready, f"plant {ns}: its parameter service")
+        self._settle_sharing()
         return self
+
+    def _settle_sharing(self):
+        """Wait until every plant is alone (up to SHARING_SETTLE_SEC), else JobError."""
+        told = []
+
+        def alone():
+            problems = [(ns, contract.sharing_problem(self.node, ns)) for ns in self.namespaces]
+            problems = [(ns, p) for ns, p in problems if p is not None]
+            if problems and not told:
+                told.append(True)
+                self.node.get_logger().warning(
+                    f"plant {problems[0][0]}: {problems[0][1]}; waiting up to "
+                    f"{SHARING_SETTLE_SEC:g} s for it to go (a process killed moments ago "
+                    "stays in the ROS graph until its DDS lease ends)")
+            return not problems
+
+        spin_until(self.executor, alone, SHARING_SETTLE_SEC, lambda: JobError(next(
+            f"plant {ns}: {problem} (for {SHARING_SETTLE_SEC:g} s)" for ns, problem in
+            ((ns, contract.sharing_problem(self.node, ns)) for ns in self.namespaces)
+            if problem is not None)))
+
+    def _check_alone(self, indices):
+        """JobError unless each plant is one plant with this node as its one commander
+        (DESIGN §3 isolation)."""
+        for i in indices:
+            problem = contract.sharing_problem(self.node, self.namespaces[i])
+            if problem is not None:
+                raise JobError(f"plant {self.namespaces[i]}: {problem}")
 
     def _parameter_service(self, namespace):
         """``<namespace>/<node>/set_parameters`` of the plant node (sim or bridge) living
@@ -151,6 +186,7 @@ class RemotePlants:
         """Reset plants ``indices``; returns their initial states (len, 4). ``start`` is
         the plants' own ``initial_state`` (set by :meth:`configure`). States older than
         the episode's first tick (a plant's transient-local history) are skipped."""
+        self._check_alone(indices)
         futures = {i: self._reset_clients[i].call_async(Trigger.Request()) for i in indices}
         self._spin_until(lambda: all(f.done() for f in futures.values()),
                          lambda: "plants " + ", ".join(self.namespaces[i] for i, f in
@@ -189,6 +225,9 @@ class RemotePlants:
                              f"asked for {ticks}: call configure() first")
         commanded = np.flatnonzero(np.ones(self.num_envs, bool) if active is None else active)
         voltage = np.broadcast_to(voltage, self.num_envs)
+        self._commands += 1
+        if self._commands % SHARING_CHECK_PERIOD == 0:
+            self._check_alone(commanded)
         for i in commanded:
             self._publishers[i].publish(contract.pack_float64(float(voltage[i])))
         self._spin_until(lambda: all(self._collect(i, ticks) for i in commanded),

@@ -99,7 +99,8 @@ class SimNode(Node):
             # (EventsExecutor supports no guard conditions.)
             self._first_state_timer = self.create_timer(0.0, self._flush_first_states)
             self._first_state_timer.cancel()
-            self.create_timer(GRAPH_CHECK_PERIOD_SEC, self._check_command_publishers)
+            self._sharing = None              # the last isolation problem logged
+            self.create_timer(GRAPH_CHECK_PERIOD_SEC, self._check_graph)
             if self.mode == "realtime":
                 self._wall_start = time.monotonic()
                 self._wall_ticks = 0
@@ -210,7 +211,22 @@ class SimNode(Node):
         self.get_logger().info("parameters set: " + ", ".join(
             f"{name}={value}" for name, value in changes.items()))
 
-    def _check_command_publishers(self):
+    def _log_sharing(self, problem):
+        """Log an isolation problem (DESIGN §3) when it appears or changes, and when it is
+        gone. The agent refuses to drive a shared plant; the plant itself cannot tell a
+        live second commander from a killed one's endpoints, which stay in the graph until
+        their DDS lease ends, so it obeys on."""
+        if problem == self._sharing:
+            return
+        if problem is None:
+            self.get_logger().info("one plant, one commander again")
+        else:
+            self.get_logger().error(f"{problem} (a process killed moments ago stays in the "
+                                    "ROS graph until its DDS lease ends)")
+        self._sharing = problem
+
+    def _check_graph(self):
+        self._log_sharing(contract.sharing_problem(self, self.plant_namespace))
         for info in self.get_publishers_info_by_topic(self.command_topic):
             if info.topic_type == contract.CMD_VOLTAGE_TYPE:
                 continue

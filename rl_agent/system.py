@@ -4,11 +4,13 @@
 
 Starts ``num_plants`` simulator processes (namespaces ``/cartpole_0 … /cartpole_{N-1}``),
 the intrinsic-reward node when ``intrinsic`` asks for one (over ROS), and the train node
-on them, supervises all of them, and stops all of them cleanly on
-Ctrl-C or when any one fails. Its own parameters: ``num_plants`` (2), ``sim_model``
-(``quanser_v19``), ``record`` (``true``: every topic is recorded into
-``<out>/bags/session-<n>.mcap``). Every other ``-p name:=value`` goes to the train node
-(``algo``, ``task``, ``epochs``, ``seed``, ``out``, config keys …); ``plants`` is set here.
+on them, supervises all of them, and stops all of them cleanly on Ctrl-C or when any one
+fails. Its own parameters: ``num_plants`` (2), ``sim_model`` (``quanser_v19``),
+``record`` (``true``: every topic is recorded into ``<out>/bags/session-<n>.mcap``),
+``isolate`` (``true``: the run gets a ROS domain of its own, printed at start, so two
+systems never meet; ``false``: the caller's ``ROS_DOMAIN_ID``). Every other
+``-p name:=value`` goes to the train node (``algo``, ``task``, ``epochs``, ``seed``,
+``out``, config keys …); ``plants`` is set here.
 
 Before anything starts, the train node checks its parameters (``-p check:=true``): a bad
 one stops the command with the train node's one-line message, nothing written.
@@ -18,15 +20,18 @@ import subprocess
 import sys
 
 from cartpole_sim import physics
+from cartpole_sim.ros_common.domains import acquire_domain
 from cartpole_sim.ros_common.launch import ProcessGroup, ros2_command
 from rl_agent.metrics import default_run_dir
 from rl_agent.recording.topics import recorder_command
 
-OWN_PARAMETERS = {"num_plants": "2", "sim_model": "quanser_v19", "record": "true"}
+OWN_PARAMETERS = {"num_plants": "2", "sim_model": "quanser_v19", "record": "true",
+                  "isolate": "true"}
+RUN_DOMAINS = range(150, 200)     # the systems' own ROS domains (tests use 1..101)
+BOOLEANS = ("true", "false")
 DEFAULT_TRAIN = {"algo": "trpo", "task": "CartpoleStabShort-v0", "epochs": "20"}
 USAGE = ("usage: ros2 run rl_agent system [--ros-args -p num_plants:=N -p sim_model:=M "
-         "-p record:=true|false "
-         "-p <train parameter>:=value ...]")
+         "-p record:=true|false -p isolate:=true|false -p <train parameter>:=value ...]")
 
 
 class UsageError(ValueError):
@@ -84,9 +89,10 @@ def commands(parameters):
     train_parameters = {**DEFAULT_TRAIN, **parameters, "plants": f"[{', '.join(namespaces)}]"}
     train_parameters.setdefault("out", default_run_dir(
         train_parameters["algo"], train_parameters["task"], train_parameters.get("seed", 0)))
-    if own["record"] not in ("true", "false"):
-        raise UsageError(f"invalid value {own['record']!r} for parameter 'record'; "
-                         "valid values: true, false")
+    for name in ("record", "isolate"):
+        if own[name] not in BOOLEANS:
+            raise UsageError(f"invalid value {own[name]!r} for parameter '{name}'; "
+                             f"valid values: {', '.join(BOOLEANS)}")
     if own["record"] == "true":
         processes["record"] = recorder_command(
             next_bag_path(train_parameters["out"]),
@@ -98,7 +104,7 @@ def commands(parameters):
     processes["train"] = ros2_command(
         "rl_agent", "train", "--ros-args",
         *[arg for k, v in train_parameters.items() for arg in ("-p", f"{k}:={v}")])
-    return processes
+    return processes, own["isolate"] == "true"
 
 
 def main(argv=None):
@@ -107,14 +113,25 @@ def main(argv=None):
         print(USAGE + "\n" + __doc__)
         return 0
     try:
-        processes = commands(parse_parameters(argv))
+        processes, isolate = commands(parse_parameters(argv))
     except UsageError as error:
         print(f"system: error: {error}\n{USAGE}", file=sys.stderr)
         return 2
-    check = subprocess.run(processes["train"] + ["-p", "check:=true"], stdout=subprocess.DEVNULL)
+    env = dict(os.environ)
+    if isolate:
+        try:
+            domain, _held = acquire_domain(RUN_DOMAINS, "other systems")   # held to the end
+        except RuntimeError as error:
+            print(f"system: error: {error}; use -p isolate:=false", file=sys.stderr)
+            return 1
+        env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+        print(f"system: isolated on ROS_DOMAIN_ID={domain} (look at it from outside with "
+              f"that domain, e.g. ROS_DOMAIN_ID={domain} ros2 topic list)", flush=True)
+    check = subprocess.run(processes["train"] + ["-p", "check:=true"], env=env,
+                           stdout=subprocess.DEVNULL)
     if check.returncode != 0:
         return check.returncode
-    with ProcessGroup() as group:
+    with ProcessGroup(env) as group:
         for name, process_argv in processes.items():
             group.start(name, process_argv)
         code = group.wait("train")

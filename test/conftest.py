@@ -35,13 +35,13 @@ import re
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import pytest
 
 from cartpole_sim.ros_common.ament import ensure_ament_prefix_path
+from cartpole_sim.ros_common.domains import acquire_domain
 from cartpole_sim.ros_common.launch import start_child
 
 ensure_ament_prefix_path()     # what the entry points do: the ament index needs the venv
@@ -77,20 +77,9 @@ def wait_for(predicate, timeout=DEFAULT_TIMEOUT, interval=0.02, message="conditi
 # --- ROS domain -----------------------------------------------------------------------------
 
 def _acquire_domain():
-    lock_dir = Path(tempfile.gettempdir()) / "quanser_im_ros_domains"
-    lock_dir.mkdir(exist_ok=True)
     first = os.getpid() % len(DOMAIN_RANGE)
-    for i in range(len(DOMAIN_RANGE)):
-        domain = DOMAIN_RANGE[(first + i) % len(DOMAIN_RANGE)]
-        handle = open(lock_dir / f"{domain}.lock", "w")
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            handle.close()
-            continue
-        return domain, handle
-    raise RuntimeError(f"all ROS domains {DOMAIN_RANGE.start}..{DOMAIN_RANGE.stop - 1} "
-                       "are in use by other test runs")
+    return acquire_domain([DOMAIN_RANGE[(first + i) % len(DOMAIN_RANGE)]
+                           for i in range(len(DOMAIN_RANGE))], "other test runs")
 
 
 @pytest.fixture(scope="session")

@@ -129,7 +129,7 @@ def test_the_shared_plumbing_and_the_contract_know_no_plant():
     found = violations(lambda m: matches(m, plumbing),
                        lambda i: matches(i, PACKAGES) and not matches(i, plumbing))
     found += violations(lambda m: m == "cartpole_sim.contract",
-                        lambda i: matches(i, PACKAGES))
+                        lambda i: matches(i, PACKAGES) and not matches(i, plumbing))
     assert not found, "\n".join(found)
 
 

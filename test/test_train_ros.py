@@ -2,6 +2,7 @@
 started through ``ros2 run``; ros and local transports agree; failures are clear errors;
 a killed run resumes."""
 import json
+import re
 import signal
 import subprocess
 
@@ -157,6 +158,22 @@ def test_system_command_trains_and_leaves_nothing_behind(ros_launch, tmp_path):
         [r["return_mean"] for r in _metrics(tmp_path / "sys")]
 
 
+def test_two_systems_at_once_never_meet(ros_launch, tmp_path):
+    params = {"num_plants": 2, "algo": "ppo", "epochs": 2, "episodes_per_update": 2,
+              "train_v_iters": 2, "record": False}
+    systems = [ros_launch("rl_agent", "system", label=f"system{i}",
+                          params={**params, "out": str(tmp_path / f"sys{i}")})
+               for i in range(2)]
+    domains = []
+    for system in systems:
+        assert system.wait(TRAIN_TIMEOUT) == 0, system.output()
+        domains += re.findall(r"system: isolated on ROS_DOMAIN_ID=(\d+)", system.stdout())
+    assert len(set(domains)) == 2
+    first, second = (_metrics(tmp_path / f"sys{i}") for i in range(2))
+    assert [r["return_mean"] for r in first] == [r["return_mean"] for r in second]
+    assert [r["samples"] for r in first] == [r["samples"] for r in second]
+
+
 def test_system_command_stops_everything_on_ctrl_c(ros_launch, tmp_path):
     system = ros_launch("rl_agent", "system", params={
         "num_plants": 2, "algo": "ppo", "epochs": 1000, "out": str(tmp_path / "sys")})
@@ -165,3 +182,35 @@ def test_system_command_stops_everything_on_ctrl_c(ros_launch, tmp_path):
     system._signal(signal.SIGINT)
     assert system.wait(60) == 130
     assert _system_children() == []
+
+
+def test_two_plants_on_one_namespace_are_refused(ros_launch, tmp_path):
+    sims = [ros_launch("cartpole_sim", "sim", remaps={"__ns": "/cartpole_0"}, label=f"twin{i}")
+            for i in range(2)]
+    for sim in sims:
+        sim.wait_for_output(r"ready:")
+    train = _train(ros_launch, tmp_path / "r", plants="[/cartpole_0]")
+    assert train.wait(TRAIN_TIMEOUT) == 1, train.output()
+    assert train.stderr().strip().splitlines()[-1] == (
+        "train: error: plant /cartpole_0: 2 plants publish /cartpole_0/joint_states "
+        "(/cartpole_0/sim, /cartpole_0/sim); a namespace holds one plant (for 30 s)")
+    sims[0].wait_for_output(r"2 plants publish /cartpole_0/joint_states")
+    assert not (tmp_path / "r" / "metrics.jsonl").exists()
+
+
+def test_a_second_commander_stops_the_run(ros_launch, ros_node, tmp_path):
+    from std_msgs.msg import Float64
+    sim = _start_sims(ros_launch, 1)[0]
+    train = _train(ros_launch, tmp_path / "r", plants="[/cartpole_0]", epochs=1000)
+    train.wait_for_output(r"epoch 1/1000", timeout=TRAIN_TIMEOUT)
+    intruder = ros_node("intruder")
+    intruder.node.create_publisher(Float64, "/cartpole_0/cmd_voltage", 10)
+    assert train.wait(TRAIN_TIMEOUT) == 1, train.output()
+    error = train.stderr().strip()
+    names = re.fullmatch(r"train: error: plant /cartpole_0: 2 commanders publish "
+                         r"/cartpole_0/cmd_voltage \((.*)\); a plant has exactly one", error)
+    assert names and set(names.group(1).split(", ")) in (
+        {"/intruder", "/train"}, {"a node not known by name yet", "/train"}), error
+    # the plant says so too (the train's publisher is gone: a second intruder makes two)
+    ros_node("intruder2").node.create_publisher(Float64, "/cartpole_0/cmd_voltage", 10)
+    sim.wait_for_output(r"2 commanders publish /cartpole_0/cmd_voltage")

@@ -1,0 +1,25 @@
+"""Private ROS domains: a ROS_DOMAIN_ID no other run on this machine holds (no plant
+knowledge). Tests, benchmarks and the system command share one lock scheme, a flock on
+``$TMPDIR/quanser_im_ros_domains/<id>.lock`` held for the run's life, so they never meet;
+a process that dies releases its domain."""
+import fcntl
+import tempfile
+from pathlib import Path
+
+LOCK_DIR = Path(tempfile.gettempdir()) / "quanser_im_ros_domains"
+
+
+def acquire_domain(candidates, who="another run"):
+    """(domain, lock handle) of the first of ``candidates`` no other process holds; keep
+    the handle open as long as the domain is used. RuntimeError when all are taken."""
+    LOCK_DIR.mkdir(exist_ok=True)
+    candidates = list(candidates)
+    for domain in candidates:
+        handle = open(LOCK_DIR / f"{domain}.lock", "w")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        return domain, handle
+    raise RuntimeError(f"all ROS domains {candidates[0]}..{candidates[-1]} are in use by {who}")
