@@ -11,9 +11,12 @@ send their own, decayed C), ``agent`` (the agent's namespace, default ``/train``
 machine). A malformed batch (wrong width, NaN, another method than this node's) is
 answered with an error the agent reports, and logged; the node keeps running.
 """
+import io
+from collections import OrderedDict
+
 import torch
 from rclpy.node import Node
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
 from cartpole_sim.ros_common.names import normalise_namespace, topic_name
 from cartpole_sim.ros_common.params import ParameterError, ParamSpec, declare_parameters
@@ -27,6 +30,7 @@ PARAMETERS = (
     ParamSpec("agent", "/train", str, read_only=True, description="the agent's namespace"),
     ParamSpec("threads", 1, int, minimum=1, read_only=True, description="torch threads"),
 )
+MAX_RUNS = 32          # models kept at once, one per agent run; the least recently used goes
 
 
 class IntrinsicRewardNode(Node):
@@ -39,14 +43,19 @@ class IntrinsicRewardNode(Node):
             raise ParameterError(f"invalid value for parameter 'agent': {error}") \
                 from None
         torch.set_num_threads(self.params["threads"])
-        self.rewarder = None
-        self.rewarder_key = None
+        self.models = OrderedDict()     # run id -> (model key, IntrinsicRewarder)
+        self.pending = {}               # run id -> state a model of that run starts from
         self.publisher = self.create_publisher(
             Float64MultiArray, topic_name(agent, protocol.REWARDS_TOPIC),
             protocol.QUEUE_DEPTH)
         self.create_subscription(
             Float64MultiArray, topic_name(agent, protocol.TRANSITIONS_TOPIC),
             self.on_transitions, protocol.QUEUE_DEPTH)
+        self.state_publisher = self.create_publisher(
+            UInt8MultiArray, topic_name(agent, protocol.STATE_REPLY_TOPIC), protocol.QUEUE_DEPTH)
+        self.create_subscription(
+            UInt8MultiArray, topic_name(agent, protocol.STATE_TOPIC), self.on_state,
+            protocol.QUEUE_DEPTH)
         self.get_logger().info(f"ready: method={self.params['method']} agent={agent}")
 
     def on_transitions(self, msg):
@@ -56,19 +65,72 @@ class IntrinsicRewardNode(Node):
             if batch["method"] != self.params["method"]:
                 raise protocol.ProtocolError(f"this node computes {self.params['method']}, the "
                                              f"batch asks for {batch['method']}")
-            key = (batch["obs"].shape[1], batch["actions"].shape[1], batch["seed"],
-                   batch["normalise"])
-            if self.rewarder is None or batch["batch_id"] == 0 or key != self.rewarder_key:
-                self.rewarder = IntrinsicRewarder(self.params["method"], key[0], key[1],
-                                                  seed=key[2], normalise=key[3])
-                self.rewarder_key = key
+            rewarder = self.model(batch)
             scale = batch["scale"] if batch["scale"] >= 0 else self.params["scale"]
-            r_im, r_aug = self.rewarder(batch["obs"], batch["actions"], batch["next_obs"],
-                                        batch["r_ex"], scale)
+            r_im, r_aug = rewarder(batch["obs"], batch["actions"], batch["next_obs"],
+                                   batch["r_ex"], scale)
             self.publisher.publish(protocol.pack_rewards(batch_id, batch["r_ex"], r_im, r_aug))
         except protocol.ProtocolError as error:
             self.get_logger().warning(f"refused batch {batch_id}: {error}")
             self.publisher.publish(protocol.pack_error(batch_id, str(error)))
+
+    def model(self, batch):
+        """The model of the batch's run: made on its first batch (from a state given by a
+        ``set`` request, if any); ProtocolError when the batch does not fit it."""
+        run = batch["run_id"]
+        key = (batch["obs"].shape[1], batch["actions"].shape[1], batch["seed"],
+               batch["normalise"])
+        if run in self.models:
+            self.models.move_to_end(run)
+            model_key, rewarder = self.models[run]
+            if model_key != key:
+                raise protocol.ProtocolError(
+                    f"run {run}: the batch's sizes, seed or normalisation differ from its "
+                    "model's")
+            return rewarder
+        rewarder = IntrinsicRewarder(self.params["method"], key[0], key[1], seed=key[2],
+                                     normalise=key[3])
+        if run in self.pending:
+            try:
+                rewarder.load_state_dict(self.pending.pop(run))
+            except (KeyError, ValueError, RuntimeError) as error:
+                raise protocol.ProtocolError(f"run {run}: its saved state does not fit "
+                                             f"the model ({error})") from None
+        self.models[run] = (key, rewarder)
+        while len(self.models) > MAX_RUNS:
+            self.models.popitem(last=False)
+        return rewarder
+
+    def on_state(self, msg):
+        """``get``: the run's model state (or its pending one; empty without either);
+        ``set``: the state the run's model starts from (its next batch makes it)."""
+        try:
+            kind, run, request, payload = protocol.unpack_state_request(msg)
+        except protocol.ProtocolError as error:
+            self.get_logger().warning(f"refused a state message: {error}")
+            return
+        try:
+            if kind == "get":
+                state = self.models[run][1].state_dict() if run in self.models \
+                    else self.pending.get(run)
+                buffer = io.BytesIO()
+                if state is not None:
+                    torch.save(state, buffer)
+                reply = protocol.pack_state_reply(run, request, buffer.getvalue())
+            else:
+                try:
+                    state = torch.load(io.BytesIO(payload), weights_only=True)
+                except Exception as error:  # a torn or foreign payload: say why
+                    raise protocol.ProtocolError(f"unreadable state ({error})") from None
+                self.models.pop(run, None)
+                self.pending[run] = state
+                while len(self.pending) > MAX_RUNS:
+                    self.pending.pop(next(iter(self.pending)))
+                reply = protocol.pack_state_reply(run, request)
+        except protocol.ProtocolError as error:
+            self.get_logger().warning(f"refused {kind} of run {run}: {error}")
+            reply = protocol.pack_state_reply(run, request, error=str(error))
+        self.state_publisher.publish(reply)
 
 
 def main(args=None):

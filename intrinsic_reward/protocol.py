@@ -1,28 +1,40 @@
-"""The agent ↔ IM-node messages (DESIGN §3), both std_msgs/Float64MultiArray.
+"""The agent ↔ IM-node messages (DESIGN §3; docs/intrinsic.md has the whole contract).
 
-``<agent>/transitions`` (agent → IM): ``data = TRANSITIONS_HEADER values + rows``, each row
-``[obs (obs_size), action (act_size), next_obs (obs_size), r_ex]``. The header carries what
-makes the node's answer identical to the in-process computation: the method, the seed
-and normalisation of a fresh rewarder (the node starts one on batch 0 or when these
-change), and this batch's scale C (eq. 4.1, already decayed by the agent).
+``<agent>/transitions`` (agent → IM, Float64MultiArray): ``data = TRANSITIONS_HEADER
+values + rows``, each row ``[obs (obs_size), action (act_size), next_obs (obs_size),
+r_ex]``. The header carries what makes the node's answer identical to the in-process
+computation: the agent run's id (the node keeps one model per run id and never lets
+another run's batch touch it), the method, the seed and normalisation of the run's model,
+and this batch's scale C (eq. 4.1, already decayed by the agent).
 
-``<agent>/rewards`` (IM → agent): ``data = [batch_id] + rows [r_ex, r_im, r_aug]``,
-``layout.dim[0].label == "rewards"``; for a batch the node cannot use,
+``<agent>/rewards`` (IM → agent, Float64MultiArray): ``data = [batch_id] + rows [r_ex,
+r_im, r_aug]``, ``layout.dim[0].label == "rewards"``; for a batch the node cannot use,
 ``layout.dim[0].label == "error: <why>"`` and no rows, so the agent reports it.
+
+``<agent>/intrinsic_state`` (agent → IM) and ``<agent>/intrinsic_state_reply`` (IM →
+agent), UInt8MultiArray: the run's model state for the agent's checkpoint. The label is
+``"<kind> run=<id> request=<n>"``; ``get`` asks for the state (the reply's data: the
+serialized state, empty when the run has no model yet), ``set`` gives one (data: the
+serialized state) that the run's model starts from; replies are ``state …`` or
+``error …: <why>``.
 """
 import array
 import math
 
 import numpy as np
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, UInt8MultiArray
 
 from intrinsic_reward.methods import METHODS
 
 TRANSITIONS_TOPIC = "transitions"     # <agent>/transitions, agent → IM node
 REWARDS_TOPIC = "rewards"             # <agent>/rewards, IM node → agent
 QUEUE_DEPTH = 100                     # keep-last depth of both, on both sides
-TRANSITIONS_HEADER = ("batch_id", "method", "obs_size", "act_size", "scale", "seed",
-                      "normalise")
+STATE_TOPIC = "intrinsic_state"              # <agent>/intrinsic_state, agent → IM node
+STATE_REPLY_TOPIC = "intrinsic_state_reply"  # <agent>/intrinsic_state_reply, IM → agent
+STATE_KINDS = ("get", "set")
+MAX_RUN_ID = 2 ** 53                         # run ids travel as exact float64 integers
+TRANSITIONS_HEADER = ("batch_id", "run_id", "method", "obs_size", "act_size", "scale",
+                      "seed", "normalise")
 REWARD_COLUMNS = ("r_ex", "r_im", "r_aug")
 REWARDS_LABEL = "rewards"
 ERROR_PREFIX = "error: "
@@ -40,12 +52,13 @@ def _float64_data(values):
     return data
 
 
-def pack_transitions(batch_id, method, obs, actions, next_obs, r_ex, scale, seed, normalise):
+def pack_transitions(batch_id, run_id, method, obs, actions, next_obs, r_ex, scale, seed,
+                     normalise):
     obs, actions, next_obs = (np.asarray(a, dtype=np.float64).reshape(len(a), -1)
                               for a in (obs, actions, next_obs))
     rows = np.column_stack([obs, actions, next_obs, np.asarray(r_ex, dtype=np.float64)])
-    header = [batch_id, METHODS.index(method), obs.shape[1], actions.shape[1], scale, seed,
-              float(bool(normalise))]
+    header = [batch_id, run_id, METHODS.index(method), obs.shape[1], actions.shape[1], scale,
+              seed, float(bool(normalise))]
     msg = Float64MultiArray()
     msg.layout.dim = [MultiArrayDimension(label="transitions", size=len(rows),
                                           stride=rows.size),
@@ -62,13 +75,15 @@ def _integer(value, name, low):
 
 
 def unpack_transitions(msg):
-    """dict(batch_id, method, obs, actions, next_obs, r_ex, scale, seed, normalise)."""
+    """dict(batch_id, run_id, method, obs, actions, next_obs, r_ex, scale, seed,
+    normalise)."""
     data = np.asarray(msg.data, dtype=np.float64)
     if len(data) < len(TRANSITIONS_HEADER):
         raise ProtocolError(f"message of {len(data)} values is shorter than the header "
                             f"({', '.join(TRANSITIONS_HEADER)})")
     head = dict(zip(TRANSITIONS_HEADER, data[:len(TRANSITIONS_HEADER)]))
     batch_id = _integer(head["batch_id"], "batch_id", 0)
+    run_id = _integer(head["run_id"], "run_id", 0)
     method = _integer(head["method"], "method", 0)
     if method >= len(METHODS):
         raise ProtocolError(f"unknown method index {method}")
@@ -83,7 +98,8 @@ def unpack_transitions(msg):
     if not np.all(np.isfinite(body)) or not math.isfinite(head["scale"]):
         raise ProtocolError("the batch holds NaN or infinite values")
     rows = body.reshape(-1, width)
-    return {"batch_id": batch_id, "method": METHODS[method], "obs": rows[:, :obs_size],
+    return {"batch_id": batch_id, "run_id": run_id, "method": METHODS[method],
+            "obs": rows[:, :obs_size],
             "actions": rows[:, obs_size:obs_size + act_size],
             "next_obs": rows[:, obs_size + act_size:-1], "r_ex": rows[:, -1],
             "scale": float(head["scale"]), "seed": seed, "normalise": bool(head["normalise"])}
@@ -120,3 +136,49 @@ def unpack_rewards(msg):
     data = np.asarray(msg.data, dtype=np.float64)
     rows = data[1:].reshape(-1, 3)
     return int(data[0]), rows[:, 0], rows[:, 1], rows[:, 2]
+
+
+def _state_message(label, payload):
+    msg = UInt8MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=label, size=len(payload), stride=len(payload))]
+    msg.data = array.array("B", payload)
+    return msg
+
+
+def pack_state_request(kind, run_id, request_id, payload=b""):
+    """A ``get`` or ``set`` request of a run's model state (``payload``: the state)."""
+    assert kind in STATE_KINDS
+    return _state_message(f"{kind} run={run_id} request={request_id}", payload)
+
+
+def _label_fields(msg):
+    label = msg.layout.dim[0].label if msg.layout.dim else ""
+    words = label.split(" ", 3)
+    try:
+        run = int(words[1].removeprefix("run="))
+        request = int(words[2].removeprefix("request="))
+    except (IndexError, ValueError):
+        raise ProtocolError(f"unreadable state message label {label!r}") from None
+    return words[0], run, request, words[3] if len(words) > 3 else ""
+
+
+def unpack_state_request(msg):
+    """(kind, run_id, request_id, payload bytes); ProtocolError when unreadable."""
+    kind, run, request, _ = _label_fields(msg)
+    if kind not in STATE_KINDS:
+        raise ProtocolError(f"unknown state request {kind!r}")
+    return kind, run, request, bytes(msg.data)
+
+
+def pack_state_reply(run_id, request_id, payload=b"", error=None):
+    label = f"state run={run_id} request={request_id}" if error is None else \
+        f"error run={run_id} request={request_id} {error}"
+    return _state_message(label, payload)
+
+
+def unpack_state_reply(msg):
+    """(run_id, request_id, payload bytes); ProtocolError carrying the node's error."""
+    kind, run, request, why = _label_fields(msg)
+    if kind == "error":
+        raise ProtocolError(why)
+    return run, request, bytes(msg.data)

@@ -1,9 +1,14 @@
 """Intrinsic rewards from the IM node over ROS (``<agent>/transitions`` → ``<agent>/rewards``,
 layout in intrinsic_reward.protocol). A node that stays silent for ``timeout`` seconds or
-refuses a batch stops the run with a clear error."""
+refuses a batch stops the run with a clear error. The node keeps this run's model under
+the run's id; its state comes into the run's checkpoint (``<agent>/intrinsic_state``) and
+goes back into the node on resume, so a resumed run continues exactly."""
+import io
+import random
 from collections import deque
 
-from std_msgs.msg import Float64MultiArray
+import torch
+from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
 from cartpole_sim.ros_common.names import topic_name
 from cartpole_sim.ros_common.process import JobError
@@ -13,8 +18,8 @@ from rl_agent.intrinsic import ScheduledSource
 
 
 class RosIntrinsic(ScheduledSource):
-    """R_im from the IM node (an :class:`rl_agent.intrinsic.IntrinsicSource`); its model
-    lives in the node, so the checkpoint holds none of it."""
+    """R_im from the IM node (an :class:`rl_agent.intrinsic.IntrinsicSource`); the model
+    lives in the node, its state is fetched for every checkpoint."""
 
     def __init__(self, node, executor, *args, timeout=10.0, **kwargs):
         super().__init__(*args, **kwargs)
@@ -29,30 +34,74 @@ class RosIntrinsic(ScheduledSource):
                                                      lambda msg: self.inbox.append(msg),
                                                      protocol.QUEUE_DEPTH)
         self.batch_id = 0
+        # one id per run session: the node keeps a model per id
+        self.run_id = random.SystemRandom().randrange(protocol.MAX_RUN_ID)
+        self.request_id = 0
+        self.state_publisher = node.create_publisher(
+            UInt8MultiArray, topic_name(namespace, protocol.STATE_TOPIC), protocol.QUEUE_DEPTH)
+        self.state_inbox = deque()
+        self.state_subscription = node.create_subscription(
+            UInt8MultiArray, topic_name(namespace, protocol.STATE_REPLY_TOPIC),
+            lambda msg: self.state_inbox.append(msg), protocol.QUEUE_DEPTH)
 
     def _spin_until(self, done, what):
         spin_until(self.executor, done, self.timeout, lambda: JobError(
             f"intrinsic reward node: {what}: no answer within {self.timeout:g} s (is "
             f"'ros2 run intrinsic_reward node --ros-args -p method:={self.method}' running?)"))
 
-    def state_dict(self):
-        return {}
+    def _state_request(self, kind, payload=b""):
+        """Send a ``get`` or ``set`` of this run's model state; the reply's payload."""
+        request = self.request_id
+        self.request_id += 1
+        self.state_publisher.publish(protocol.pack_state_request(kind, self.run_id, request,
+                                                                 payload))
+        answer = []
 
-    def load_state_dict(self, state):
-        """Nothing to restore: the node's model restarts with the run (batch 0)."""
+        def answered():
+            while self.state_inbox:
+                msg = self.state_inbox.popleft()
+                try:
+                    run, number, data = protocol.unpack_state_reply(msg)
+                except protocol.ProtocolError as error:
+                    answer.append(error)
+                    return True
+                if (run, number) == (self.run_id, request):
+                    answer.append(data)
+                    return True
+            return False
+
+        self._spin_until(answered, f"{kind} of the model state")
+        if isinstance(answer[0], protocol.ProtocolError):
+            raise JobError(f"intrinsic reward node refused the {kind} of the model state: "
+                           f"{answer[0]}")
+        return answer[0]
 
     def connect(self):
         self._spin_until(lambda: self.publisher.get_subscription_count() > 0
-                         and self.subscription.get_publisher_count() > 0,
+                         and self.subscription.get_publisher_count() > 0
+                         and self.state_publisher.get_subscription_count() > 0
+                         and self.state_subscription.get_publisher_count() > 0,
                          f"connecting {self.transitions_topic} and {self.rewards_topic}")
         return self
+
+    def state_dict(self):
+        """The node's model of this run ({} before its first batch)."""
+        payload = self._state_request("get")
+        return torch.load(io.BytesIO(payload), weights_only=True) if payload else {}
+
+    def load_state_dict(self, state):
+        """The node's model of this run starts from ``state`` (a resumed run)."""
+        if state:
+            buffer = io.BytesIO()
+            torch.save(state, buffer)
+            self._state_request("set", buffer.getvalue())
 
     def augment(self, obs, actions, next_obs, r_ex):
         scale = self.scale
         batch_id = self.batch_id
         self.batch_id += 1
         self.publisher.publish(protocol.pack_transitions(
-            batch_id, self.method, obs, actions, next_obs, r_ex, scale, self.seed,
+            batch_id, self.run_id, self.method, obs, actions, next_obs, r_ex, scale, self.seed,
             self.normalise))
         answer = []
 

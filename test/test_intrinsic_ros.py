@@ -5,13 +5,14 @@ import json
 
 import numpy as np
 import torch
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
 from intrinsic_reward import protocol
 from intrinsic_reward.methods import METHODS, IntrinsicRewarder
 from rl_agent.algorithms.registry import ALGORITHM_CLASSES
 
 TRAIN_TIMEOUT = 240.0
+RUN = 12345                 # a run id
 FAST = {"epochs": 1, "task": "CartpoleStabShort-v0"}
 FAST_BY_ALGO = {"trpo": {"train_v_iters": 2, "episodes_per_update": 2},
                 "ppo": {"train_v_iters": 2, "episodes_per_update": 2},
@@ -51,9 +52,14 @@ def test_node_answers_like_in_process_and_refuses_malformed_batches(ros_launch, 
     rng = np.random.default_rng(0)
     local = IntrinsicRewarder("prediction_error", 5, 1, seed=4)
     for batch_id in range(3):
+        if batch_id == 2:        # another run's first batch never touches this run's model
+            publisher.publish(protocol.pack_transitions(0, RUN + 1, "prediction_error",
+                                                        *_batch(rng), 0.3, 4, False))
+            client.spin_until(lambda: len(answers) == 3, message="the other run's rewards")
+            answers.pop()
         obs, actions, next_obs, r_ex = _batch(rng)
-        publisher.publish(protocol.pack_transitions(batch_id, "prediction_error", obs, actions,
-                                                    next_obs, r_ex, 0.3, 4, False))
+        publisher.publish(protocol.pack_transitions(batch_id, RUN, "prediction_error", obs,
+                                                    actions, next_obs, r_ex, 0.3, 4, False))
         client.spin_until(lambda: len(answers) == batch_id + 1, message="rewards")
         got_id, got_ex, got_im, got_aug = protocol.unpack_rewards(answers[-1])
         r_im, r_aug = local(obs, actions, next_obs, r_ex, 0.3)
@@ -62,11 +68,11 @@ def test_node_answers_like_in_process_and_refuses_malformed_batches(ros_launch, 
         np.testing.assert_array_equal(got_im, r_im)
         np.testing.assert_array_equal(got_aug, r_aug)
 
-    bad = protocol.pack_transitions(7, "prediction_error", *_batch(rng), 0.3, 4, False)
+    bad = protocol.pack_transitions(7, RUN, "prediction_error", *_batch(rng), 0.3, 4, False)
     wrong_width = Float64MultiArray(data=list(bad.data)[:-1])
     with_nan = Float64MultiArray(data=list(bad.data))
     with_nan.data[20] = float("nan")
-    other_method = protocol.pack_transitions(8, "surprisal", *_batch(rng), 0.3, 4, False)
+    other_method = protocol.pack_transitions(8, RUN, "surprisal", *_batch(rng), 0.3, 4, False)
     for message, why in ((wrong_width, "do not make rows of width 12"),
                          (with_nan, "NaN"), (other_method, "computes prediction_error")):
         count = len(answers)
@@ -132,6 +138,13 @@ def test_a_non_finite_answer_stops_the_run_and_keeps_the_good_checkpoint(
         publisher.publish(protocol.pack_rewards(batch["batch_id"], r_ex, r_im, r_ex + r_im))
 
     fake.node.create_subscription(Float64MultiArray, "/train/transitions", answer, 10)
+    states = fake.node.create_publisher(UInt8MultiArray, "/train/intrinsic_state_reply", 10)
+
+    def state(msg):                               # a model it does not keep: empty states
+        _, run, request, _ = protocol.unpack_state_request(msg)
+        states.publish(protocol.pack_state_reply(run, request))
+
+    fake.node.create_subscription(UInt8MultiArray, "/train/intrinsic_state", state, 10)
     out = tmp_path / "r"
     train = _train(ros_launch, out, "train", algo="ppo", transport="local",
                    intrinsic="prediction_error", epochs=3)
@@ -144,3 +157,23 @@ def test_a_non_finite_answer_stops_the_run_and_keeps_the_good_checkpoint(
                      "epoch 1 stays"), error
     assert [row["epoch"] for row in _metrics(out)] == [1]
     assert torch.load(out / "checkpoint.pt", weights_only=True)["epoch"] == 1
+
+
+def test_a_resumed_run_gets_its_model_back_from_the_im_node(ros_launch, tmp_path):
+    """In-process plants, the IM node over ROS: 2 epochs, then a new train process resuming
+    to 4, gives exactly the numbers of 4 epochs in one go (the model's state travels with
+    the checkpoint)."""
+    node = _im_node(ros_launch, "surprisal")
+    whole = _train(ros_launch, tmp_path / "whole", "whole", algo="ppo", transport="local",
+                   intrinsic="surprisal", epochs=4)
+    assert whole.wait(TRAIN_TIMEOUT) == 0, whole.output()
+    for epochs in (2, 4):
+        part = _train(ros_launch, tmp_path / "cut", f"cut{epochs}", algo="ppo",
+                      transport="local", intrinsic="surprisal", epochs=epochs)
+        assert part.wait(TRAIN_TIMEOUT) == 0, part.output()
+    keys = ("return_mean", "samples", "r_im_mean", "value_loss", "kl")
+    assert [[r[k] for k in keys] for r in _metrics(tmp_path / "cut")] == \
+        [[r[k] for k in keys] for r in _metrics(tmp_path / "whole")]
+    state = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=True)
+    assert state["agent"]["intrinsic"]["method"]["model"]      # the node's model, saved
+    assert node.alive
