@@ -151,32 +151,30 @@ def test_grid_runs_resumes_after_a_kill_and_reports(tmp_path):
     assert all(row["seeds"] == 2 and row["epochs"] == 3 for row in summary)
 
 
-def test_grid_file_errors_name_the_key(tmp_path):
+def _refused_grid(tmp_path, old, new):
+    """Run the grid with ``old`` replaced by ``new``: it must stop at once (exit 2)
+    without writing anything; returns its stderr."""
     grid_file = tmp_path / "grid.yaml"
-    grid_file.write_text(GRID.replace("algorithms: [trpo, ppo]", "algorithms: [trpo, sac]"))
-    result = subprocess.run([ROS2, "run", "rl_agent", "experiment", str(grid_file)],
-                            capture_output=True, text=True, timeout=60)
-    assert result.returncode == 2
-    assert "algorithms has 'sac'; valid: trpo, ppo, dqn, ddpg" in result.stderr
-
-
-def test_a_grid_with_a_bad_combination_stops_before_writing_anything(tmp_path):
-    grid_file = tmp_path / "grid.yaml"
-    grid_file.write_text(GRID.replace("train_v_iters: 3}", "train_v_iters: 3, "
-                                      "intrinsic_value: separate}"))
+    grid_file.write_text(GRID.replace(old, new))
     result = subprocess.run([ROS2, "run", "rl_agent", "experiment", str(grid_file)],
                             capture_output=True, text=True, timeout=180)
     assert result.returncode == 2, result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and not (tmp_path / "grid").exists()
+    return result.stderr.strip()
+
+
+def test_grid_file_errors_name_the_key(tmp_path):
+    error = _refused_grid(tmp_path, "algorithms: [trpo, ppo]", "algorithms: [trpo, sac]")
+    assert "algorithms has 'sac'; valid: trpo, ppo, dqn, ddpg" in error
+
+
+def test_a_grid_with_a_bad_combination_stops_before_writing_anything(tmp_path):
+    error = _refused_grid(tmp_path, "train_v_iters: 3}",
+                          "train_v_iters: 3, intrinsic_value: separate}")
     assert "run trpo-none-CartpoleStabShort-v0-seed0: train: error: intrinsic_value:=" \
-        "separate needs an intrinsic method" in result.stderr
-    assert len(result.stderr.strip().splitlines()) == 1
-    assert not (tmp_path / "grid").exists()
+        "separate needs an intrinsic method" in error
 
 
 def test_a_grid_listing_a_cell_twice_is_refused(tmp_path):
-    grid_file = tmp_path / "grid.yaml"
-    grid_file.write_text(GRID.replace("seeds: [0, 1]", "seeds: [0, 1, 0]"))
-    result = subprocess.run([ROS2, "run", "rl_agent", "experiment", str(grid_file)],
-                            capture_output=True, text=True, timeout=60)
-    assert result.returncode == 2
-    assert result.stderr.strip() == f"experiment: error: {grid_file}: seeds lists 0 more than once"
+    error = _refused_grid(tmp_path, "seeds: [0, 1]", "seeds: [0, 1, 0]")
+    assert error == f"experiment: error: {tmp_path / 'grid.yaml'}: seeds lists 0 more than once"
