@@ -100,23 +100,21 @@ class RemotePlants:
 
     def _settle_sharing(self):
         """Wait until every plant is alone (up to SHARING_SETTLE_SEC), else JobError."""
-        told = []
+        found = []                      # the problems of the last look: (namespace, why)
 
         def alone():
-            problems = [(ns, contract.sharing_problem(self.node, ns)) for ns in self.namespaces]
-            problems = [(ns, p) for ns, p in problems if p is not None]
-            if problems and not told:
-                told.append(True)
+            first_look = not found
+            found[:] = [(ns, why) for ns in self.namespaces
+                        for why in [contract.sharing_problem(self.node, ns)] if why]
+            if found and first_look:
                 self.node.get_logger().warning(
-                    f"plant {problems[0][0]}: {problems[0][1]}; waiting up to "
+                    f"plant {found[0][0]}: {found[0][1]}; waiting up to "
                     f"{SHARING_SETTLE_SEC:g} s for it to go (a process killed moments ago "
                     "stays in the ROS graph until its DDS lease ends)")
-            return not problems
+            return not found
 
-        spin_until(self.executor, alone, SHARING_SETTLE_SEC, lambda: JobError(next(
-            f"plant {ns}: {problem} (for {SHARING_SETTLE_SEC:g} s)" for ns, problem in
-            ((ns, contract.sharing_problem(self.node, ns)) for ns in self.namespaces)
-            if problem is not None)))
+        spin_until(self.executor, alone, SHARING_SETTLE_SEC, lambda: JobError(
+            f"plant {found[0][0]}: {found[0][1]} (for {SHARING_SETTLE_SEC:g} s)"))
 
     def _check_alone(self, indices):
         """JobError unless each plant is one plant with this node as its one commander
