@@ -176,6 +176,14 @@ def pack_state_reply(run_id, request_id, payload=b"", error=None):
     return _state_message(label, payload)
 
 
+def state_reply_ids(msg):
+    """(run_id, request_id) a state reply answers, or None when unreadable."""
+    try:
+        return _label_fields(msg)[1:3]
+    except ProtocolError:
+        return None
+
+
 def unpack_state_reply(msg):
     """(run_id, request_id, payload bytes); ProtocolError carrying the node's error."""
     kind, run, request, why = _label_fields(msg)

@@ -49,32 +49,35 @@ class RosIntrinsic(ScheduledSource):
             f"intrinsic reward node: {what}: no answer within {self.timeout:g} s (is "
             f"'ros2 run intrinsic_reward node --ros-args -p method:={self.method}' running?)"))
 
+    def _answer(self, inbox, ours, what):
+        """Spin until ``inbox`` holds a message for which ``ours(msg)``; others (answers
+        to another run or an earlier request) are dropped."""
+        answer = []
+
+        def answered():
+            while inbox and not answer:
+                msg = inbox.popleft()
+                if ours(msg):
+                    answer.append(msg)
+            return bool(answer)
+
+        self._spin_until(answered, what)
+        return answer[0]
+
     def _state_request(self, kind, payload=b""):
         """Send a ``get`` or ``set`` of this run's model state; the reply's payload."""
         request = self.request_id
         self.request_id += 1
         self.state_publisher.publish(protocol.pack_state_request(kind, self.run_id, request,
                                                                  payload))
-        answer = []
-
-        def answered():
-            while self.state_inbox:
-                msg = self.state_inbox.popleft()
-                try:
-                    run, number, data = protocol.unpack_state_reply(msg)
-                except protocol.ProtocolError as error:
-                    answer.append(error)
-                    return True
-                if (run, number) == (self.run_id, request):
-                    answer.append(data)
-                    return True
-            return False
-
-        self._spin_until(answered, f"{kind} of the model state")
-        if isinstance(answer[0], protocol.ProtocolError):
+        reply = self._answer(self.state_inbox,
+                             lambda msg: protocol.state_reply_ids(msg) == (self.run_id, request),
+                             f"{kind} of the model state")
+        try:
+            return protocol.unpack_state_reply(reply)[2]
+        except protocol.ProtocolError as error:
             raise JobError(f"intrinsic reward node refused the {kind} of the model state: "
-                           f"{answer[0]}")
-        return answer[0]
+                           f"{error}") from None
 
     def connect(self):
         self._spin_until(lambda: self.publisher.get_subscription_count() > 0
@@ -103,19 +106,11 @@ class RosIntrinsic(ScheduledSource):
         self.publisher.publish(protocol.pack_transitions(
             batch_id, self.run_id, self.method, obs, actions, next_obs, r_ex, scale, self.seed,
             self.normalise))
-        answer = []
-
-        def answered():
-            while self.inbox:
-                msg = self.inbox.popleft()
-                if protocol.batch_id_of(msg) in (batch_id, None):
-                    answer.append(msg)
-                    return True
-            return False
-
-        self._spin_until(answered, f"batch {batch_id}")
+        answer = self._answer(self.inbox,
+                              lambda msg: protocol.batch_id_of(msg) in (batch_id, None),
+                              f"batch {batch_id}")
         try:
-            _, _, r_im, r_aug = protocol.unpack_rewards(answer[0])
+            _, _, r_im, r_aug = protocol.unpack_rewards(answer)
         except protocol.ProtocolError as error:
             raise JobError(f"intrinsic reward node refused batch {batch_id}: {error}") from None
         if len(r_im) != len(r_ex):

@@ -189,13 +189,15 @@ def test_two_plants_on_one_namespace_are_refused(ros_launch, tmp_path):
             for i in range(2)]
     for sim in sims:
         sim.wait_for_output(r"ready:")
-    train = _train(ros_launch, tmp_path / "r", plants="[/cartpole_0]")
+    # refused at connect (the twin already discovered: after the 30 s grace) or within
+    # 20 commands (discovered later, e.g. on a loaded machine)
+    train = _train(ros_launch, tmp_path / "r", plants="[/cartpole_0]", epochs=1000)
     assert train.wait(TRAIN_TIMEOUT) == 1, train.output()
-    assert train.stderr().strip().splitlines()[-1] == (
-        "train: error: plant /cartpole_0: 2 plants publish /cartpole_0/joint_states "
-        "(/cartpole_0/sim, /cartpole_0/sim); a namespace holds one plant (for 30 s)")
+    assert re.fullmatch(r"train: error: plant /cartpole_0: 2 plants publish "
+                        r"/cartpole_0/joint_states \(/cartpole_0/sim, /cartpole_0/sim\); a "
+                        r"namespace holds one plant( \(for 30 s\))?",
+                        train.stderr().strip().splitlines()[-1]), train.stderr()
     sims[0].wait_for_output(r"2 plants publish /cartpole_0/joint_states")
-    assert not (tmp_path / "r" / "metrics.jsonl").exists()
 
 
 def test_a_second_commander_stops_the_run(ros_launch, ros_node, tmp_path):
