@@ -61,8 +61,7 @@ class RunDir:
         except BlockingIOError:
             holder = _holder_of(handle)
             handle.close()
-            raise RunDirError(f"{self.path} is in use by {holder}; wait for it to end or "
-                              "choose another 'out'") from None
+            raise self._in_use(holder) from None
         handle.seek(0)
         handle.truncate()
         handle.write(json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
@@ -70,6 +69,10 @@ class RunDir:
                                  "since": datetime.datetime.now().isoformat(timespec="seconds")}))
         handle.flush()
         self._lock = handle
+
+    def _in_use(self, holder):
+        return RunDirError(f"{self.path} is in use by {holder}; wait for it to end or "
+                           "choose another 'out'")
 
     def unlock(self):
         if self._lock is not None:
@@ -100,8 +103,7 @@ class RunDir:
                               "another 'out'")
         holder = self.holder() if self._lock is None else None
         if holder is not None:
-            raise RunDirError(f"{self.path} is in use by {holder}; wait for it to end or "
-                              "choose another 'out'")
+            raise self._in_use(holder)
         if not os.path.exists(self.run_file):
             return None
         existing = self.read_description()

@@ -104,14 +104,10 @@ class Trainer:
     def checkpoint(self, row):
         """Commit the epoch: the state with its metrics ``row`` (restored from here if a
         kill comes before the row reaches metrics.jsonl). A non-finite number in either
-        stops the run before it replaces the last good checkpoint."""
+        is a NonFiniteError before the last good checkpoint is replaced."""
         state = self.agent.state_dict()
-        try:
-            require_finite_statistics(f"epoch {self.epoch}", row)
-            require_finite_state(f"epoch {self.epoch}: the agent's state", state)
-        except NonFiniteError as error:
-            raise NonFiniteError(f"{error}; the checkpoint of epoch {self.epoch - 1} "
-                                 "stays") from None
+        require_finite_statistics("its metrics", row)
+        require_finite_state("the agent's state", state)
         self.run_dir.save_checkpoint({
             "agent": state, "epoch": self.epoch,
             "total_samples": self.total_samples, "wall_time": self.wall_time,
@@ -125,29 +121,30 @@ class Trainer:
         wall_at_start = self.wall_time
         spec = self.env.spec
         while self.epoch < self.epochs:
+            committed = self.epoch
             if self.agent.intrinsic is not None:
                 self.agent.intrinsic.set_epoch(self.epoch)
-            try:
+            try:          # a non-finite number stops the run: the last good checkpoint stays
                 result = self.agent.run_epoch(self.env)
+                self.epoch += 1
+                session_epochs += 1
+                self.total_samples += result.samples
+                self.wall_time = wall_at_start + time.monotonic() - session_start
+                returns = result.episode_returns
+                row = epoch_row(
+                    epoch=self.epoch, episodes=len(returns), return_mean=float(returns.mean()),
+                    return_min=float(returns.min()), return_max=float(returns.max()),
+                    return_fraction=float(spec.fraction_of_max(returns.mean())),
+                    shadow_return_mean=float(result.episode_shadow_returns.mean()),
+                    episode_length_mean=float(result.episode_lengths.mean()),
+                    samples=int(result.samples), total_samples=self.total_samples,
+                    sample_time=result.sample_time, update_time=result.update_time,
+                    intrinsic_time=result.intrinsic_time, wall_time=self.wall_time)
+                row.update({k: float(v) for k, v in result.statistics.items()})
+                self.checkpoint(row)
             except NonFiniteError as error:
-                raise NonFiniteError(f"epoch {self.epoch + 1}: {error}; the checkpoint of "
-                                     f"epoch {self.epoch} stays") from None
-            self.epoch += 1
-            session_epochs += 1
-            self.total_samples += result.samples
-            self.wall_time = wall_at_start + time.monotonic() - session_start
-            returns = result.episode_returns
-            row = epoch_row(
-                epoch=self.epoch, episodes=len(returns), return_mean=float(returns.mean()),
-                return_min=float(returns.min()), return_max=float(returns.max()),
-                return_fraction=float(spec.fraction_of_max(returns.mean())),
-                shadow_return_mean=float(result.episode_shadow_returns.mean()),
-                episode_length_mean=float(result.episode_lengths.mean()),
-                samples=int(result.samples), total_samples=self.total_samples,
-                sample_time=result.sample_time, update_time=result.update_time,
-                intrinsic_time=result.intrinsic_time, wall_time=self.wall_time)
-            row.update({k: float(v) for k, v in result.statistics.items()})
-            self.checkpoint(row)
+                raise NonFiniteError(f"epoch {committed + 1}: {error}; the checkpoint of "
+                                     f"epoch {committed} stays") from None
             self.run_dir.append_metrics(row)
             self.publish(row)
             rows.append(row)
