@@ -234,10 +234,9 @@ class SimNode(Node):
             if gid in self._bad_publishers:
                 continue
             self._bad_publishers.add(gid)
-            who = f"{info.node_namespace.rstrip('/')}/{info.node_name}" if info.node_name \
-                else "an unnamed node"
             self.get_logger().warning(
-                f"publisher of {info.topic_type} on {self.command_topic} (node {who}) is "
+                f"publisher of {info.topic_type} on {self.command_topic} (node "
+                f"{contract.node_names([info])}) is "
                 f"ignored: commands must be {contract.CMD_VOLTAGE_TYPE} (volts)")
 
 
