@@ -23,6 +23,10 @@ EXECUTABLES = {
     "intrinsic_reward": {
         "node": "intrinsic_reward.node:main",
     },
+    "hw_bridge": {
+        "bridge": "hw_bridge.bridge_node:main",
+        "fake_device": "hw_bridge.fake_device:main",
+    },
     "rl_agent": {
         "train": "rl_agent.train_node:main",
         "run": "rl_agent.run_node:main",
@@ -61,9 +65,9 @@ def _write_executable(package, name, target):
             "#!/usr/bin/env python3\n"
             f'"""ros2 run {package} {name}"""\n'
             "import sys\n\n"
-            "from cartpole_sim.ros_common.ament import ensure_ament_prefix_path\n\n"
+            "from cartpole_sim.ros_common.environment import prepare_environment\n\n"
             'if __name__ == "__main__":\n'
-            "    ensure_ament_prefix_path()\n"
+            "    prepare_environment()\n"
             f"    from {module} import {function}\n"
             f"    sys.exit({function}())\n"
         )
