@@ -15,7 +15,7 @@ RESULTS = Path(__file__).resolve().parent / "results" / "sim_vs_real.json"
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, help="the recording (default: "
-                        f"${sim_vs_real.DATA_ENV_VAR} or <repo>/../shared/data/)")
+                        f"${sim_vs_real.DATA_ENV_VAR} or <repo>/data/)")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
     path = args.data or sim_vs_real.find_data_file()

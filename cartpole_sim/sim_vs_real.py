@@ -46,10 +46,10 @@ VELOCITY_TOLERANCE = (0.5, 5.0)             # (ẋ m/s, θ̇ rad/s)
 
 def data_file_location():
     """Where the recording is looked for: ``$QUANSER_IM_DATA`` when set (the file, or a
-    folder holding it), else ``<repo>/../shared/data/realData_230419.npz``."""
+    folder holding it), else ``<repo>/data/realData_230419.npz`` (data/README.md)."""
     override = os.environ.get(DATA_ENV_VAR)
     if not override:
-        return REPO_ROOT.parent / "shared" / "data" / DATA_FILE
+        return REPO_ROOT / "data" / DATA_FILE
     path = Path(override)
     return path / DATA_FILE if path.is_dir() else path
 

@@ -13,10 +13,9 @@ GRAVITY_TERM_TOLERANCE = 0.05
 
 @pytest.fixture(scope="module")
 def recording():
+    """The recording in the repository (data/): missing is a failure, never a skip."""
     path = sim_vs_real.find_data_file()
-    if path is None:
-        pytest.skip(f"real data not found at {sim_vs_real.data_file_location()}; set "
-                    f"{sim_vs_real.DATA_ENV_VAR} to the file or its folder")
+    assert path is not None, f"real data not found at {sim_vs_real.data_file_location()}"
     return sim_vs_real.load_recording(path)
 
 
@@ -76,5 +75,5 @@ def test_data_location_follows_the_environment_variable(tmp_path, monkeypatch):
     assert sim_vs_real.data_file_location() == tmp_path / sim_vs_real.DATA_FILE
     assert sim_vs_real.find_data_file() is None
     monkeypatch.delenv(sim_vs_real.DATA_ENV_VAR)
-    expected = ("shared", "data", sim_vs_real.DATA_FILE)
-    assert sim_vs_real.data_file_location().parts[-3:] == expected
+    assert sim_vs_real.data_file_location() == sim_vs_real.REPO_ROOT / "data" / \
+        sim_vs_real.DATA_FILE
