@@ -105,5 +105,6 @@ setup(
     extras_require={"test": ["pytest==9.2.0", "rosbags==0.11.9", "flake8==7.3.0"]},
     data_files=_data_files(),
     entry_points={"console_scripts": ["ros2=cartpole_sim.ros_common.ros2_shim:main"]},
+    package_data={"cartpole_sim.ros_common": ["fastdds_localhost.xml"]},
     zip_safe=False,
 )

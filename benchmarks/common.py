@@ -9,9 +9,10 @@ import os
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-from cartpole_sim.ros_common.ament import ensure_ament_prefix_path  # noqa: E402
+from cartpole_sim.ros_common.environment import (  # noqa: E402
+    prepare_environment, this_machine_only)
 
-ensure_ament_prefix_path()     # what the entry points do: the ament index needs the venv
+prepare_environment()     # what the entry points do (ament index, DDS transport)
 
 import contextlib  # noqa: E402
 import json  # noqa: E402
@@ -167,13 +168,11 @@ def acquire_ros_domain():
 class SimProcesses:
     """``count`` sims (``ros2 run cartpole_sim sim``, namespaces :func:`plant_names`) on
     ``domain``, each in its own session with its output in a log file. A context manager:
-    leaving it stops every sim (SIGINT, then SIGTERM, then SIGKILL, then ``fastdds shm
-    clean`` if one had to be killed)."""
+    leaving it stops every sim (SIGINT, then SIGTERM, then SIGKILL)."""
 
     def __init__(self, count, domain, log_dir):
         from cartpole_sim.ros_common.launch import ProcessGroup, ros2_command
-        self.group = ProcessGroup(dict(os.environ, ROS_DOMAIN_ID=str(domain),
-                                       ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+        self.group = ProcessGroup(dict(os.environ, **this_machine_only(domain),
                                        PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0"))
         self.logs = [Path(log_dir) / f"sim_{i}.log" for i in range(count)]
         self.processes = []
@@ -202,7 +201,7 @@ class SimProcesses:
         self.stop()
 
     def stop(self):
-        """SIGINT, then SIGTERM, then SIGKILL (and ``fastdds shm clean`` after a kill)."""
+        """SIGINT, then SIGTERM, then SIGKILL."""
         self.group.stop()
 
 
@@ -214,7 +213,7 @@ def ros_client(domain, name="benchmark"):
     from rclpy.node import Node
 
     from cartpole_sim.ros_common.process import make_executor
-    os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    os.environ.update(this_machine_only(domain))
     context = rclpy.Context()
     context.init(domain_id=domain)
     node = Node(name, context=context)

@@ -24,6 +24,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import common  # noqa: E402
 
 from cartpole_sim import tasks  # noqa: E402
+from cartpole_sim.ros_common.environment import this_machine_only  # noqa: E402
 from cartpole_sim.ros_common.launch import ros2_command  # noqa: E402
 from rl_agent import config as configs  # noqa: E402
 from rl_agent.algorithms.registry import ALGORITHM_CLASSES, ON_POLICY  # noqa: E402
@@ -52,7 +53,7 @@ def seconds_per_sample(algo, method, epochs, intrinsic_factory):
 
 @contextlib.contextmanager
 def im_node(domain, method, agent_namespace, log_dir):
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env = dict(os.environ, **this_machine_only(domain))
     log = open(os.path.join(log_dir, f"im_{method}.log"), "wb")
     process = subprocess.Popen(ros2_command("intrinsic_reward", "node", "--ros-args", "-p",
                                             f"method:={method}", "-p", f"agent:={agent_namespace}"),

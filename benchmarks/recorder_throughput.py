@@ -29,6 +29,7 @@ from pathlib import Path
 import common
 
 from cartpole_sim import contract
+from cartpole_sim.ros_common.environment import this_machine_only
 from rl_agent.recording.reader import BagReader
 from rl_agent.recording.topics import recorder_command
 
@@ -140,7 +141,7 @@ def lockstep_round(node, executor, domain, folder, compression, transitions):
 
 
 def flood_env(domain):
-    return dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+    return dict(os.environ, **this_machine_only(domain),
                 PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0")
 
 

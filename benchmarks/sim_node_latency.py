@@ -31,6 +31,8 @@ from pathlib import Path
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import common  # noqa: E402
 
+from cartpole_sim.ros_common.environment import this_machine_only  # noqa: E402
+
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results" / "sim_node_latency.json"
 TARGET_RATIO = 0.80
@@ -144,9 +146,9 @@ def summary(target):
 
 def client_main(options):
     domain, domain_lock = common.acquire_ros_domain()
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+    env = dict(os.environ, **this_machine_only(domain),
                PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0")
-    os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    os.environ.update(this_machine_only(domain))
     bin_dir = Path(sys.executable).parent
     log = tempfile.TemporaryFile(mode="w+")
     servers = [

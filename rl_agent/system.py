@@ -21,6 +21,7 @@ import sys
 
 from cartpole_sim import physics
 from cartpole_sim.ros_common.domains import acquire_domain
+from cartpole_sim.ros_common.environment import this_machine_only
 from cartpole_sim.ros_common.launch import ProcessGroup, ros2_command
 from rl_agent.metrics import default_run_dir
 from rl_agent.recording.topics import recorder_command
@@ -124,7 +125,7 @@ def main(argv=None):
         except RuntimeError as error:
             print(f"system: error: {error}; use -p isolate:=false", file=sys.stderr)
             return 1
-        env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+        env.update(this_machine_only(domain))
         print(f"system: isolated on ROS_DOMAIN_ID={domain} (look at it from outside with "
               f"that domain, e.g. ROS_DOMAIN_ID={domain} ros2 topic list)", flush=True)
     check = subprocess.run(processes["train"] + ["-p", "check:=true"], env=env,

@@ -4,16 +4,16 @@ Fixtures
 - ``ros_domain_id`` (session): a ROS_DOMAIN_ID in 1..101 of this test run alone. It is
   derived from the pid and held with an flock on ``$TMPDIR/quanser_im_ros_domains/<id>.lock``
   for the whole session, so concurrent pytest runs on one machine never share a domain.
-  Sets ``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` in os.environ.
+  Sets :func:`~cartpole_sim.ros_common.environment.this_machine_only` (the domain, over
+  loopback UDP) in os.environ.
 - ``ros_env`` (session): the environment for child processes (the above, plus
   unbuffered Python and rcutils output, no colours).
 - ``ros_launch`` (function): ``ros_launch(package, executable, *args, params={}, remaps={},
   ros_args=(), env={})`` starts ``.venv/bin/ros2 run package executable args --ros-args
   -p k:=v -r a:=b ros_args`` in its own process group with stdout/stderr in files and
   returns a :class:`RosProcess`. At teardown every process still running is stopped
-  (SIGINT, then SIGTERM, then SIGKILL); after a SIGKILL, the Fast DDS shared-memory
-  segments it left are removed (only zombie ones created during this session); at the
-  session's end, every unused SHM port of the run's domain is removed too.
+  (SIGINT, then SIGTERM, then SIGKILL). Processes talk over UDP loopback (the entry
+  points' default, ``ros_common.environment``), so a killed one leaves no /dev/shm file.
 - ``ros_context`` (session): an initialised ``rclpy.Context`` on the run's domain.
 - ``ros_node`` (function): ``ros_node(name="test_client", namespace="/")`` makes a
   :class:`RosTestNode` (a node plus its own spin_once-driven executor) on that context;
@@ -21,15 +21,13 @@ Fixtures
 
 Helpers
 - :func:`wait_for` (poll a condition with a generous timeout, clear failure message),
-  :data:`DEFAULT_TIMEOUT`, :func:`zombie_shm_files`, :func:`clean_zombie_shm`,
-  :func:`stale_domain_ports`, :func:`clean_domain_shm`.
+  :data:`DEFAULT_TIMEOUT`.
 - :class:`RosProcess`: ``pid``, ``alive``, ``returncode``, ``stdout()``, ``stderr()``,
   ``output()``, ``wait_for_output(pattern, timeout)``, ``wait(timeout)``, ``stop(...)``.
 - :class:`RosTestNode`: ``node``, ``spin_once()``, ``spin_until(predicate, timeout)``,
   ``wait_for_service(client)``, ``call(client, request)``, ``wait_for_subscribers(pub)``,
   ``wait_for_publishers(topic)``, ``set_parameters(node_name, {name: value})``.
 """
-import fcntl
 import os
 import re
 import signal
@@ -40,19 +38,17 @@ from pathlib import Path
 
 import pytest
 
-from cartpole_sim.ros_common.ament import ensure_ament_prefix_path
+from cartpole_sim.ros_common.environment import prepare_environment, this_machine_only
 from cartpole_sim.ros_common.domains import acquire_domain
 from cartpole_sim.ros_common.launch import start_child
 
-ensure_ament_prefix_path()     # what the entry points do: the ament index needs the venv
+prepare_environment()     # what the entry points do (ament index, DDS transport)
 
 DEFAULT_TIMEOUT = 30.0            # seconds; generous on purpose (2 shared cores)
 STOP_TIMEOUT = 10.0               # per stage of RosProcess.stop
 DOMAIN_RANGE = range(1, 102)      # 1..101
 VENV_BIN = Path(sys.executable).parent
 ROS2 = VENV_BIN / "ros2"
-SHM_DIR = Path("/dev/shm")
-_SESSION_START = time.time()
 _PROCESSES = []                   # every RosProcess of the session, for the last cleanup
 
 
@@ -85,15 +81,14 @@ def _acquire_domain():
 @pytest.fixture(scope="session")
 def ros_domain_id():
     domain, lock = _acquire_domain()
-    saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
-    os.environ["ROS_DOMAIN_ID"] = str(domain)
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    variables = this_machine_only(domain)
+    saved = {k: os.environ.get(k) for k in variables}
+    os.environ.update(variables)
     try:
         yield domain
     finally:
         for process in list(_PROCESSES):
             process.stop()
-        clean_domain_shm(domain)
         for key, value in saved.items():
             if value is None:
                 os.environ.pop(key, None)
@@ -105,136 +100,10 @@ def ros_domain_id():
 @pytest.fixture(scope="session")
 def ros_env(ros_domain_id):
     env = dict(os.environ)
-    env.update(ROS_DOMAIN_ID=str(ros_domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="0",
-               RCUTILS_COLORIZED_OUTPUT="0")
+    env.update(this_machine_only(ros_domain_id), PYTHONUNBUFFERED="1",
+               RCUTILS_LOGGING_BUFFERED_STREAM="0", RCUTILS_COLORIZED_OUTPUT="0")
     env["PATH"] = os.pathsep.join([str(VENV_BIN), env.get("PATH", "")])
     return env
-
-
-# --- Fast DDS shared memory -----------------------------------------------------------------
-
-_SHM_LOCK = re.compile(r"^fastrtps_(port\d{1,5}|[0-9a-z]{16})(_el|_sl)$")
-
-
-def _locked(path):
-    """Whether a live process holds the flock of a Fast DDS lock file (a vanished file
-    counts as locked: nothing to clean)."""
-    try:
-        fd = os.open(path, os.O_WRONLY | os.O_APPEND)     # never creates the file
-    except OSError:
-        return True
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        fcntl.flock(fd, fcntl.LOCK_UN)
-        return False
-    except OSError:
-        return True
-    finally:
-        os.close(fd)
-
-
-def zombie_shm_files(since=_SESSION_START, min_age=2.0):
-    """Fast DDS lock files in /dev/shm created since ``since`` (default: this session's
-    start), older than ``min_age`` seconds and not locked by any live process: segments
-    left by a killed participant. (``fastdds shm clean`` does the same for all of them;
-    this only looks at ours, and leaves alone anything just being created.)"""
-    now = time.time()
-    found = []
-    try:
-        names = os.listdir(SHM_DIR)
-    except FileNotFoundError:
-        return found
-    for name in names:
-        if not _SHM_LOCK.match(name):
-            continue
-        path = SHM_DIR / name
-        try:
-            mtime = path.stat().st_mtime
-        except FileNotFoundError:
-            continue
-        if mtime >= since - 1.0 and now - mtime >= min_age and not _locked(path):
-            found.append(path)
-    return found
-
-
-def clean_zombie_shm(since=_SESSION_START):
-    """Remove the zombie segments of :func:`zombie_shm_files` (lock file, segment and,
-    for ports, the port mutex). Returns the lock files handled."""
-    zombies = zombie_shm_files(since)
-    for lock in zombies:
-        segment = lock.with_name(lock.name[:-3])
-        victims = [lock, segment]
-        if lock.name.startswith("fastrtps_port"):
-            victims.append(lock.with_name(f"sem.{segment.name}_mutex"))
-        _unlink(victims)
-    return zombies
-
-
-def _unlink(paths):
-    for path in paths:
-        try:
-            path.unlink()
-        except FileNotFoundError:
-            pass
-
-
-def _mapped_shm_names():
-    """Names of /dev/shm files some process has mapped (from /proc/*/maps)."""
-    names = set()
-    for maps in Path("/proc").glob("[0-9]*/maps"):
-        try:
-            text = maps.read_text()
-        except OSError:
-            continue
-        for line in text.splitlines():
-            where = line.find("/dev/shm/")
-            if where >= 0:
-                names.add(line[where + 9:].split(" ")[0])
-    return names
-
-
-def domain_shm_ports(domain):
-    """Fast DDS SHM port numbers of a ROS domain: the UDP ones, 7400 + 250·d + 0..249."""
-    base = 7400 + 250 * domain
-    return range(base, base + 250)
-
-
-def stale_domain_ports(domain):
-    """Port segments of ``domain`` nobody uses: neither listened on (an ``_el`` lock held)
-    nor mapped by any process. A participant that sends to a peer which vanished (killed)
-    re-creates the peer's port without the listener lock; ``fastdds shm clean`` never
-    removes those. Safe to delete once this run's processes are gone: the domain is ours."""
-    ports = domain_shm_ports(domain)
-    mapped = None
-    stale = []
-    try:
-        names = os.listdir(SHM_DIR)
-    except FileNotFoundError:
-        return stale
-    for name in names:
-        match = re.match(r"^fastrtps_port(\d{1,5})$", name)
-        if not match or int(match.group(1)) not in ports:
-            continue
-        lock = SHM_DIR / f"{name}_el"
-        if lock.exists() and _locked(lock):
-            continue
-        if mapped is None:
-            mapped = _mapped_shm_names()
-        if name not in mapped:
-            stale.append(SHM_DIR / name)
-    return stale
-
-
-def clean_domain_shm(domain):
-    """Remove :func:`stale_domain_ports` (segment, lock file, mutex) and zombie segments;
-    returns the port segments removed."""
-    stale = stale_domain_ports(domain)
-    for port in stale:
-        _unlink([port, port.with_name(f"{port.name}_el"),
-                 port.with_name(f"sem.{port.name}_mutex")])
-    clean_zombie_shm()
-    return stale
 
 
 # --- processes --------------------------------------------------------------------------------
@@ -248,7 +117,6 @@ class RosProcess:
         self.label = label
         self.stdout_path = log_dir / f"{label}.stdout"
         self.stderr_path = log_dir / f"{label}.stderr"
-        self.killed = False
         with open(self.stdout_path, "wb") as out, open(self.stderr_path, "wb") as err:
             # its own session, and SIGTERM when this pytest dies, even by SIGKILL
             self.popen = start_child(self.argv, stdout=out, stderr=err,
@@ -308,21 +176,16 @@ class RosProcess:
 
     def stop(self, signum=signal.SIGINT, timeout=STOP_TIMEOUT):
         """Stop it: ``signum`` (SIGINT), then SIGTERM, then SIGKILL, ``timeout`` seconds
-        apart. Returns the exit code. After a SIGKILL, zombie SHM segments are cleaned."""
+        apart. Returns the exit code."""
         for stage in (signum, signal.SIGTERM, signal.SIGKILL):
             if self.popen.poll() is not None:
                 break
-            if stage == signal.SIGKILL:
-                self.killed = True
             self._signal(stage)
             try:
                 self.popen.wait(timeout=timeout)
             except subprocess.TimeoutExpired:
                 continue
         self.popen.wait()
-        if self.killed or self.popen.returncode == -signal.SIGKILL:
-            time.sleep(2.1)          # zombie_shm_files leaves files younger than 2 s alone
-            clean_zombie_shm()
         if self in _PROCESSES:
             _PROCESSES.remove(self)
         return self.popen.returncode

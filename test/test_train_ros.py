@@ -1,10 +1,14 @@
 """Training over ROS (issue 3): sims in their own processes, the train and run nodes
 started through ``ros2 run``; ros and local transports agree; failures are clear errors;
 a killed run resumes."""
+import fcntl
 import json
+import os
 import re
 import signal
 import subprocess
+import time
+from pathlib import Path
 
 import pytest
 
@@ -54,7 +58,31 @@ def test_train_over_ros_then_run_the_checkpoint_and_match_local(ros_launch, tmp_
     assert "mean return" in run.stdout()
 
 
-def test_a_sim_killed_mid_epoch_gives_a_timeout_error(ros_launch, tmp_path):
+def _unlocked(path):
+    """Whether no live process holds the flock of a Fast DDS lock file."""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        return True
+    except OSError:
+        return False
+    finally:
+        os.close(fd)
+
+
+def _abandoned_fastdds_files(since):
+    """Fast DDS lock files in /dev/shm made since ``since`` that nobody holds: what a
+    participant that died without its destructors leaves."""
+    return [p.name for p in Path("/dev/shm").glob("fastrtps_*_[es]l")
+            if p.stat().st_mtime >= since - 1.0 and _unlocked(p)]
+
+
+def test_a_sim_killed_mid_epoch_gives_a_timeout_error_and_leaves_no_shm_file(ros_launch,
+                                                                             tmp_path):
+    started = time.time()
     sims = _start_sims(ros_launch, 2)
     train = _train(ros_launch, tmp_path / "run", epochs=1000, timeout=3.0)
     train.wait_for_output(r"epoch 1/1000", timeout=TRAIN_TIMEOUT)
@@ -64,6 +92,21 @@ def test_a_sim_killed_mid_epoch_gives_a_timeout_error(ros_launch, tmp_path):
     assert error.startswith("train: error: plant")
     assert "/cartpole_1" in error and "no answer within 3 s" in error
     assert "Traceback" not in train.output()
+    sims[0].stop(signal.SIGKILL)        # with Fast DDS's SHM transport: 12-17 files left
+    assert _abandoned_fastdds_files(started) == []
+
+
+def test_a_sigkilled_node_in_a_users_environment_leaves_no_shm_file(ros_launch):
+    """Without the tests' loopback profile: only what the entry points set themselves."""
+    started = time.time()
+    unset = {"FASTDDS_DEFAULT_PROFILES_FILE": "", "FASTDDS_BUILTIN_TRANSPORTS": ""}
+    sims = [ros_launch("cartpole_sim", "sim", remaps={"__ns": f"/shm_probe_{i}"}, env=unset)
+            for i in range(2)]
+    for sim in sims:
+        sim.wait_for_output(r"ready:")
+    for sim in sims:
+        assert sim.stop(signal.SIGKILL) == -signal.SIGKILL
+    assert _abandoned_fastdds_files(started) == []
 
 
 def test_a_killed_train_resumes_from_its_run_directory(ros_launch, tmp_path):

@@ -38,16 +38,6 @@ def start_child(argv, **popen_args):
                             **popen_args)
 
 
-def clean_shared_memory():
-    """Remove Fast DDS shared-memory segments whose owners are gone (``fastdds shm clean``)."""
-    fastdds = os.path.join(os.path.dirname(sys.executable), "fastdds")
-    try:
-        subprocess.run([fastdds if os.path.exists(fastdds) else "fastdds", "shm", "clean"],
-                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=30)
-    except (OSError, subprocess.SubprocessError):
-        pass
-
-
 class ProcessGroup:
     """Named child processes that live and die together."""
 
@@ -94,7 +84,6 @@ class ProcessGroup:
 
     def stop(self):
         """Stop every child still running, escalating SIGINT → SIGTERM → SIGKILL."""
-        killed = False
         for signum, grace in STOP_SIGNALS:
             running = [p for p in self.processes.values() if p.poll() is None]
             if not running:
@@ -104,9 +93,6 @@ class ProcessGroup:
                     os.killpg(process.pid, signum)
                 except ProcessLookupError:
                     pass
-            killed = signum == signal.SIGKILL
             deadline = time.monotonic() + grace
             while time.monotonic() < deadline and any(p.poll() is None for p in running):
                 time.sleep(0.05)
-        if killed:
-            clean_shared_memory()

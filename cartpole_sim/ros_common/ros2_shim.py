@@ -9,7 +9,7 @@ import os
 import shlex
 import sys
 
-from cartpole_sim.ros_common.ament import ensure_ament_prefix_path
+from cartpole_sim.ros_common.environment import prepare_environment
 
 USAGE = "usage: ros2 run [--prefix PREFIX] <package> <executable> [argv ...]"
 
@@ -63,7 +63,7 @@ def run(argv):
 
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
-    ensure_ament_prefix_path()
+    prepare_environment()
     try:
         from ros2cli.cli import main as ros2cli_main
     except ImportError:
