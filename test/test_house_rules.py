@@ -22,7 +22,7 @@ CORE = (
     "rl_agent.config", "rl_agent.intrinsic", "rl_agent.finite",
     "rl_agent.recording.format", "rl_agent.recording.definitions",
     "rl_agent.recording.writer", "rl_agent.recording.reader", "rl_agent.recording.salvage",
-    "hw_bridge.link", "hw_bridge.safety",
+    "hw_bridge.link", "hw_bridge.safety", "hw_bridge.device_model", "hw_bridge.fake_device",
 )
 ROS_MODULES = ("rclpy", "rcl_interfaces", "rosidl_runtime_py", "builtin_interfaces",
                "std_msgs", "std_srvs", "sensor_msgs", "diagnostic_msgs", "geometry_msgs",
