@@ -26,6 +26,7 @@ EXECUTABLES = {
     "hw_bridge": {
         "bridge": "hw_bridge.bridge_node:main",
         "fake_device": "hw_bridge.fake_device:main",
+        "rehearse": "hw_bridge.rehearse:main",
     },
     "rl_agent": {
         "train": "rl_agent.train_node:main",

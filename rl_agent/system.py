@@ -20,40 +20,17 @@ import subprocess
 import sys
 
 from cartpole_sim import physics
-from cartpole_sim.ros_common.domains import acquire_domain
-from cartpole_sim.ros_common.environment import this_machine_only
-from cartpole_sim.ros_common.launch import ProcessGroup, ros2_command
+from cartpole_sim.ros_common.domains import isolate as isolate_domain
+from cartpole_sim.ros_common.launch import (ProcessGroup, UsageError, boolean_parameter,
+                                            parse_launch_parameters, ros2_command)
 from rl_agent.metrics import default_run_dir
 from rl_agent.recording.topics import recorder_command
 
 OWN_PARAMETERS = {"num_plants": "2", "sim_model": "quanser_v19", "record": "true",
                   "isolate": "true"}
-RUN_DOMAINS = range(150, 200)     # the systems' own ROS domains (tests use 1..101)
-BOOLEANS = ("true", "false")
 DEFAULT_TRAIN = {"algo": "trpo", "task": "CartpoleStabShort-v0", "epochs": "20"}
 USAGE = ("usage: ros2 run rl_agent system [--ros-args -p num_plants:=N -p sim_model:=M "
          "-p record:=true|false -p isolate:=true|false -p <train parameter>:=value ...]")
-
-
-class UsageError(ValueError):
-    pass
-
-
-def parse_parameters(argv):
-    """{name: value} from ``--ros-args -p name:=value …``; anything else is a UsageError."""
-    if not argv:
-        return {}
-    if argv[0] != "--ros-args":
-        raise UsageError(f"unexpected argument {argv[0]!r}")
-    values, rest = {}, argv[1:]
-    while rest:
-        if rest[0] in ("-p", "--param") and len(rest) > 1 and ":=" in rest[1]:
-            name, value = rest[1].split(":=", 1)
-            values[name] = value
-            rest = rest[2:]
-        else:
-            raise UsageError(f"only '-p name:=value' parameters are understood, got {rest[0]!r}")
-    return values
 
 
 def next_bag_path(out):
@@ -90,11 +67,8 @@ def commands(parameters):
     train_parameters = {**DEFAULT_TRAIN, **parameters, "plants": f"[{', '.join(namespaces)}]"}
     train_parameters.setdefault("out", default_run_dir(
         train_parameters["algo"], train_parameters["task"], train_parameters.get("seed", 0)))
-    for name in ("record", "isolate"):
-        if own[name] not in BOOLEANS:
-            raise UsageError(f"invalid value {own[name]!r} for parameter '{name}'; "
-                             f"valid values: {', '.join(BOOLEANS)}")
-    if own["record"] == "true":
+    isolated = boolean_parameter(own, "isolate")
+    if boolean_parameter(own, "record"):
         processes["record"] = recorder_command(
             next_bag_path(train_parameters["out"]),
             metadata=os.path.join(train_parameters["out"], "run.json"))
@@ -105,7 +79,7 @@ def commands(parameters):
     processes["train"] = ros2_command(
         "rl_agent", "train", "--ros-args",
         *[arg for k, v in train_parameters.items() for arg in ("-p", f"{k}:={v}")])
-    return processes, own["isolate"] == "true"
+    return processes, isolated
 
 
 def main(argv=None):
@@ -114,20 +88,18 @@ def main(argv=None):
         print(USAGE + "\n" + __doc__)
         return 0
     try:
-        processes, isolate = commands(parse_parameters(argv))
+        processes, isolate = commands(parse_launch_parameters(argv))
     except UsageError as error:
         print(f"system: error: {error}\n{USAGE}", file=sys.stderr)
         return 2
     env = dict(os.environ)
+    held = None                                         # the domain's lock, to the end
     if isolate:
         try:
-            domain, _held = acquire_domain(RUN_DOMAINS, "other systems")   # held to the end
+            held = isolate_domain(env, "system")
         except RuntimeError as error:
             print(f"system: error: {error}; use -p isolate:=false", file=sys.stderr)
             return 1
-        env.update(this_machine_only(domain))
-        print(f"system: isolated on ROS_DOMAIN_ID={domain} (look at it from outside with "
-              f"that domain, e.g. ROS_DOMAIN_ID={domain} ros2 topic list)", flush=True)
     check = subprocess.run(processes["train"] + ["-p", "check:=true"], env=env,
                            stdout=subprocess.DEVNULL)
     if check.returncode != 0:
@@ -137,4 +109,6 @@ def main(argv=None):
             group.start(name, process_argv)
         code = group.wait("train")
     print(f"system: finished with exit code {code}", flush=True)
+    if held is not None:
+        held.close()
     return code

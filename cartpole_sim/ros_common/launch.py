@@ -2,9 +2,9 @@
 
 Children run in their own session, so a terminal's Ctrl-C reaches only the supervisor,
 which then stops every child in order: SIGINT, then SIGTERM, then SIGKILL, each after a
-grace period; a supervisor killed outright takes its children with it (SIGTERM). A
-child killed with SIGKILL leaves Fast DDS shared-memory segments, which are cleaned up
-afterwards.
+grace period; a supervisor killed outright takes its children with it (SIGTERM).
+Launchers (``system``, ``rehearse``) read their own ``--ros-args -p name:=value`` with
+:func:`parse_launch_parameters` and say what is wrong with :class:`UsageError`.
 """
 import ctypes
 import os
@@ -15,6 +15,36 @@ import time
 
 STOP_SIGNALS = ((signal.SIGINT, 5.0), (signal.SIGTERM, 3.0), (signal.SIGKILL, 2.0))
 PR_SET_PDEATHSIG = 1
+BOOLEANS = ("true", "false")
+
+
+class UsageError(ValueError):
+    """A launcher's argument is wrong (one line, exit 2)."""
+
+
+def parse_launch_parameters(argv):
+    """{name: value} from ``--ros-args -p name:=value …``; anything else is a UsageError."""
+    if not argv:
+        return {}
+    if argv[0] != "--ros-args":
+        raise UsageError(f"unexpected argument {argv[0]!r}")
+    values, rest = {}, argv[1:]
+    while rest:
+        if rest[0] in ("-p", "--param") and len(rest) > 1 and ":=" in rest[1]:
+            name, value = rest[1].split(":=", 1)
+            values[name] = value
+            rest = rest[2:]
+        else:
+            raise UsageError(f"only '-p name:=value' parameters are understood, got {rest[0]!r}")
+    return values
+
+
+def boolean_parameter(values, name):
+    """The launcher parameter ``name`` of ``values`` as a bool (UsageError otherwise)."""
+    if values[name] not in BOOLEANS:
+        raise UsageError(f"invalid value {values[name]!r} for parameter '{name}'; "
+                         f"valid values: {', '.join(BOOLEANS)}")
+    return values[name] == "true"
 
 
 def ros2_command(package, executable, *args):

@@ -1,0 +1,209 @@
+"""``ros2 run hw_bridge rehearse``: what a user runs before touching the real robot.
+
+    ros2 run hw_bridge rehearse                                   # the classical controller
+    ros2 run hw_bridge rehearse --ros-args -p checkpoint:=runs/trpo-CartpoleStabShort-v0-s0
+
+Starts the physics-backed fake device (``fake_device``, on a free local port), the bridge
+in front of it, a recorder (``-p record:=true``: every topic into ``<out>/rehearsal.mcap``)
+and the driver: the classical swing-up controller, or ``ros2 run rl_agent run`` on a
+trained policy (``-p checkpoint:=RUN``). It prints the driver's returns, then the bridge's
+last diagnostics (the safety figures: watchdog trips, limit hits, faults, drops …).
+
+Its own parameters: ``checkpoint`` ("": the controller), ``task`` (the controller's task,
+``CartpoleSwingShort-v0``; with a checkpoint, the run's own), ``episodes`` (1),
+``hold_upright`` (``auto``: for the stabilisation tasks the fake device's stand-in person
+holds the pole upright until the first command), ``device_args`` (more fake-device flags,
+e.g. ``"--jitter-ms 1"``), ``max_voltage`` (the bridge's, 5), ``record`` (true), ``out``
+(``rehearsals/<time>``), ``isolate`` (true: a ROS domain of its own, as for ``system``).
+"""
+import json
+import os
+import shlex
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+from cartpole_sim import tasks
+from cartpole_sim.ros_common.domains import isolate as isolate_domain
+from cartpole_sim.ros_common.launch import (ProcessGroup, UsageError, boolean_parameter,
+                                            parse_launch_parameters, ros2_command)
+
+OWN_PARAMETERS = {"checkpoint": "", "task": "", "episodes": "1", "hold_upright": "auto",
+                  "device_args": "", "max_voltage": "5", "record": "true", "out": "",
+                  "isolate": "true"}
+CONTROLLER_TASK = "CartpoleSwingShort-v0"
+NAMESPACE = "/cartpole"
+DEVICE_READY_TIMEOUT = 30.0
+BAG_NAME = "rehearsal.mcap"
+USAGE = ("usage: ros2 run hw_bridge rehearse [--ros-args -p checkpoint:=RUN -p task:=T "
+         "-p episodes:=N -p hold_upright:=auto|true|false -p device_args:=FLAGS "
+         "-p max_voltage:=V -p record:=true|false -p out:=DIR -p isolate:=true|false]")
+
+
+def free_port():
+    """A TCP port nobody listens on now (for the fake device)."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def checkpoint_task(checkpoint):
+    """The task of a run directory (its run.json), or "" when it cannot be read."""
+    directory = checkpoint if os.path.isdir(checkpoint) else os.path.dirname(checkpoint)
+    try:
+        with open(os.path.join(directory, "run.json"), encoding="utf-8") as handle:
+            description = json.load(handle)
+    except (OSError, ValueError):
+        return ""
+    return description.get("task", "") if isinstance(description, dict) else ""
+
+
+def plan(values, port):
+    """(task, isolate, {name: argv}) of the rehearsal: the device, the bridge, the
+    recorder and the driver (last)."""
+    unknown = sorted(set(values) - set(OWN_PARAMETERS))
+    if unknown:
+        raise UsageError(f"unknown parameter {unknown[0]!r}; valid: {', '.join(OWN_PARAMETERS)}")
+    own = {**OWN_PARAMETERS, **values}
+    checkpoint = own["checkpoint"]
+    if checkpoint and not os.path.exists(checkpoint):
+        raise UsageError(f"no run directory or checkpoint at {checkpoint!r}")
+    task = own["task"] or (checkpoint_task(checkpoint) if checkpoint else CONTROLLER_TASK)
+    if task and (task not in tasks.TASKS or tasks.TASKS[task].plant != "cartpole"):
+        raise UsageError(f"invalid value {task!r} for parameter 'task'; valid values: "
+                         + ", ".join(t for t, s in tasks.TASKS.items() if s.plant == "cartpole"))
+    if not own["episodes"].isdigit() or int(own["episodes"]) < 1:
+        raise UsageError(f"invalid value {own['episodes']!r} for parameter 'episodes'; "
+                         "valid values: an integer >= 1")
+    if own["hold_upright"] == "auto":
+        hold = bool(task) and tasks.TASKS[task].start == "upright"
+    else:
+        hold = boolean_parameter(own, "hold_upright")
+    try:
+        device_flags = shlex.split(own["device_args"])
+    except ValueError as error:
+        raise UsageError(f"parameter 'device_args': {error}") from None
+    processes = {"device": ros2_command(
+        "hw_bridge", "fake_device", "--port", str(port), "--source", "physics",
+        *(["--hold-upright"] if hold else []), *device_flags)}
+    processes["bridge"] = ros2_command(
+        "hw_bridge", "bridge", "--ros-args", "-r", f"__ns:={NAMESPACE}", "-p", "host:=127.0.0.1",
+        "-p", f"port:={port}", "-p", f"max_voltage:={own['max_voltage']}")
+    out = own["out"] or os.path.join("rehearsals", time.strftime("%Y%m%d-%H%M%S"))
+    if boolean_parameter(own, "record"):
+        processes["record"] = ros2_command(
+            "rl_agent", "record", "--ros-args", "-p", f"out:={os.path.join(out, BAG_NAME)}")
+    episodes = ("-p", f"episodes:={own['episodes']}")
+    if checkpoint:
+        processes["driver"] = ros2_command(
+            "rl_agent", "run", "--ros-args", "-p", f"checkpoint:={checkpoint}", *episodes,
+            "-p", f"plants:=[{NAMESPACE}]",
+            *(("-p", f"task:={own['task']}") if own["task"] else ()))
+    else:
+        processes["driver"] = ros2_command(
+            "cartpole_sim", "controller", "--ros-args", "-p", f"task:={task}", *episodes,
+            "-p", f"namespace:={NAMESPACE}")
+    return task, boolean_parameter(own, "isolate"), processes
+
+
+class DiagnosticsWatch:
+    """The bridge's last DiagnosticStatus from ``/diagnostics``, watched in a thread."""
+
+    def __init__(self):
+        self.last = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+
+    def _spin(self):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        from cartpole_sim.ros_common.process import make_executor
+        context = rclpy.Context()
+        context.init(args=[])
+        node = rclpy.create_node("rehearse", context=context)
+        executor = make_executor(context=context)
+        executor.add_node(node)
+        node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
+        try:
+            while not self._stop.is_set():
+                executor.spin_once(timeout_sec=0.1)
+        finally:
+            node.destroy_node()
+            context.try_shutdown()
+
+    def _on_diagnostics(self, message):
+        for status in message.status:
+            if "bridge" in status.name:
+                self.last = status
+
+    def summary(self):
+        """One line of the bridge's figures, or why there are none."""
+        if self.last is None:
+            return "no diagnostics from the bridge"
+        figures = ", ".join(f"{item.key} {item.value}" for item in self.last.values)
+        return f"{self.last.message}; {figures}"
+
+
+def wait_for_device(log_path, process):
+    """Wait for the fake device's listening line (RuntimeError if it exits or is slow)."""
+    deadline = time.monotonic() + DEVICE_READY_TIMEOUT
+    while True:
+        with open(log_path, encoding="utf-8", errors="replace") as handle:
+            if "listening on" in handle.read():
+                return
+        if process.poll() is not None or time.monotonic() > deadline:
+            raise RuntimeError(f"the fake device did not start (see {log_path})")
+        time.sleep(0.05)
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] in (["-h"], ["--help"]):
+        print(USAGE + "\n" + __doc__)
+        return 0
+    port = free_port()
+    try:
+        task, isolate, processes = plan(parse_launch_parameters(argv), port)
+    except UsageError as error:
+        print(f"rehearse: error: {error}\n{USAGE}", file=sys.stderr)
+        return 2
+    env = dict(os.environ)
+    try:
+        held = isolate_domain(env, "rehearse") if isolate else None
+    except RuntimeError as error:
+        print(f"rehearse: error: {error}; use -p isolate:=false", file=sys.stderr)
+        return 1
+    os.environ.update(env)            # this process watches the same domain
+    print(f"rehearse: {task or 'the checkpoint'} through the bridge on a fake device "
+          f"(127.0.0.1:{port})", flush=True)
+    device_log = os.path.join(os.environ.get("TMPDIR", "/tmp"), f"fake_device_{port}.log")
+    with ProcessGroup(env) as group, DiagnosticsWatch() as diagnostics:
+        with open(device_log, "wb") as log:
+            device = group.start("device", processes.pop("device"), stdout=log,
+                                 stderr=subprocess.STDOUT)
+        try:
+            wait_for_device(device_log, device)
+        except RuntimeError as error:
+            print(f"rehearse: error: {error}", file=sys.stderr)
+            return 1
+        for name, process_argv in processes.items():
+            group.start(name, process_argv)
+        code = group.wait("driver")
+    print(f"rehearse: safety: {diagnostics.summary()}", flush=True)
+    if "record" in processes:
+        print(f"rehearse: recorded {processes['record'][-1].split(':=', 1)[1]}", flush=True)
+    print(f"rehearse: finished with exit code {code}", flush=True)
+    if held is not None:
+        held.close()
+    return code
