@@ -313,6 +313,11 @@ def parse_args(argv):
     return args
 
 
+def generators(seed):
+    """(the model's, the faults') independent generators of ``--seed``."""
+    return tuple(np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+
+
 def make_model(args, rng):
     """The device model the options ask for."""
     if args.source == "replay":
@@ -341,8 +346,7 @@ def listen(host, port):
 
 def main(argv=None):
     args = parse_args(sys.argv[1:] if argv is None else list(argv))
-    model_rng, fault_rng = (np.random.default_rng(s)
-                            for s in np.random.SeedSequence(args.seed).spawn(2))
+    model_rng, fault_rng = generators(args.seed)
     try:
         command_log = open(args.log_commands, "w", buffering=1) if args.log_commands else None
     except OSError as error:
@@ -352,6 +356,8 @@ def main(argv=None):
         listener = listen(args.host, args.port)
     except OSError as error:
         log(f"error: cannot listen on {args.host}:{args.port}: {error.strerror or error}")
+        if command_log:
+            command_log.close()
         return 1
     server = FakeDeviceServer(make_model(args, model_rng), listener, args.rate_hz,
                               faults_of(args), fault_rng, command_log)
