@@ -23,6 +23,7 @@ from typing import Any, Callable
 from cartpole_sim.ros_common.params import StartupError
 
 SPIN_TIMEOUT_SEC = 0.1   # how often the spin loop looks at the stop flag
+THREADS = 3              # workers of a "threads" executor
 
 
 class StopFlag:
@@ -49,10 +50,14 @@ def install_stop_signals(flag: StopFlag):
 def make_executor(context=None, kind=None):
     """An ``EventsExecutor`` (about 3x faster than SingleThreadedExecutor across processes
     with these wheels), or SingleThreadedExecutor when it is not available or when
-    ``kind`` / env ``QUANSER_IM_EXECUTOR`` says ``single``. Drive it with ``spin_once``
+    ``kind`` / env ``QUANSER_IM_EXECUTOR`` says ``single``; ``threads`` gives a
+    MultiThreadedExecutor, for nodes whose callbacks may block (in callback groups of their
+    own) while the others go on. Drive it with ``spin_once``
     (``EventsExecutor.spin()`` busy-loops without running callbacks in rclpy 7.1.6)."""
     import rclpy.executors
     kind = kind or os.environ.get("QUANSER_IM_EXECUTOR", "events")
+    if kind == "threads":
+        return rclpy.executors.MultiThreadedExecutor(num_threads=THREADS, context=context)
     if kind == "events":
         try:
             from rclpy.experimental import EventsExecutor
