@@ -1,6 +1,7 @@
 """``ros2 run cartpole_sim controller``: the classical swing-up + LQR controller driving a
-plant (sim or bridge) over ROS in lockstep, with progress, through the same task env the
-agents use (so its returns are the task's returns).
+plant (sim or bridge, lockstep or realtime) over ROS, with progress, through the same task
+env the agents use (so its returns are the task's returns; on a realtime plant each
+episode's line adds the deadline misses, docs/realtime.md).
 
 Parameters: ``task`` (default ``CartpoleSwingShort-v0``), ``episodes`` (1), ``namespace``
 (the plant's, ``/cartpole``), ``seed`` (the plant is reseeded with it), ``model`` (the
@@ -13,7 +14,7 @@ from cartpole_sim import physics, tasks
 from cartpole_sim.controller import SwingUpBalanceController, drive_episode
 from cartpole_sim.ros_common.params import ParamSpec, declare_parameters
 from cartpole_sim.ros_common.process import run_job
-from cartpole_sim.plant_client import make_task_env, parse_plants
+from cartpole_sim.plant_client import make_task_env, parse_plants, timing_summary
 
 CARTPOLE_TASKS = tuple(t for t, spec in tasks.TASKS.items() if spec.plant == "cartpole")
 PARAMETERS = (
@@ -33,7 +34,7 @@ def control(node, executor):
                         params["seed"], node, executor, timeout=params["timeout"])
     controller = SwingUpBalanceController(physics.cartpole_params(params["model"]))
     progress_ticks = max(1, round(params["progress_period"] / physics.DT))
-    print(f"controller: {params['task']} on {params['namespace']}, "
+    print(f"controller: {params['task']} on {params['namespace']} ({env.plant.mode}), "
           f"{params['episodes']} episode(s)", flush=True)
     for episode in range(1, params["episodes"] + 1):
         next_report = [progress_ticks]
@@ -50,9 +51,10 @@ def control(node, executor):
 
         result = drive_episode(env, controller, report)
         ending = "terminated" if result["terminated"] else "time limit"
+        timing = f"; {timing_summary(env.plant)} so far" if env.plant.mode == "realtime" else ""
         print(f"episode {episode}: return {result['return']:.1f} ({result['fraction']:.3f} of "
-              f"max), shadow {result['shadow_return']:.1f}, {result['ticks']} ticks, {ending}",
-              flush=True)
+              f"max), shadow {result['shadow_return']:.1f}, {result['ticks']} ticks, {ending}"
+              f"{timing}", flush=True)
     return 0
 
 

@@ -1,15 +1,19 @@
 """The agent's side of the plant contract (DESIGN §3): N sims or bridges reached over ROS,
-driven together in lockstep behind :class:`cartpole_sim.plant.VecPlant`, the interface
+driven together behind :class:`cartpole_sim.plant.VecPlant`, the interface
 :class:`tasks.VecTaskEnv` drives. The task logic (action repeat,
 rewards, end rules) stays in the task env: the same code scores local and remote plants.
 
-A plant that stops answering raises :class:`PlantTimeoutError` after ``timeout`` seconds.
+Each plant's read-only ``mode`` says how it is driven: ``lockstep`` (a command advances
+``hold_steps`` ticks, the agent waits for their states) or ``realtime`` (the plant ticks at
+500 Hz on its own; the agent answers every ``hold_steps``-th state and counts the answers
+that come too late, docs/realtime.md). A plant that stops answering raises
+:class:`PlantTimeoutError` after ``timeout`` seconds.
 """
 import time
 from collections import deque
 
 import numpy as np
-from rcl_interfaces.srv import SetParameters
+from rcl_interfaces.srv import GetParameters, ListParameters, SetParameters
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -22,6 +26,9 @@ from cartpole_sim.ros_common.process import JobError
 from cartpole_sim.ros_common.waiting import spin_until
 
 TRANSPORTS = ("ros", "local")      # plants over ROS, or the same number in-process
+MODES = ("lockstep", "realtime")    # a plant's read-only `mode` parameter (DESIGN §3)
+PARAMETER_SERVICES = {"set_parameters": SetParameters, "get_parameters": GetParameters,
+                      "list_parameters": ListParameters}
 PLANTS_DEFAULT = ["/cartpole"]
 PARAMETER_RESEND_SEC = 2.0          # a parameter request unanswered this long is sent again
 SHARING_CHECK_PERIOD = 20           # commands between checks that each plant is alone
@@ -36,10 +43,14 @@ class PlantTimeoutError(JobError):
 
 
 class RemotePlants:
-    """Plants in ``namespaces`` (e.g. ``["/cartpole_0", "/cartpole_1"]``), driven in lockstep.
+    """Plants in ``namespaces`` (e.g. ``["/cartpole_0", "/cartpole_1"]``), all of one
+    ``mode`` (read at :meth:`connect`), driven together.
 
     Commands to all plants go out together and their states are gathered together, so
-    inference can be batched across plants (thesis §6.1, as processes).
+    inference can be batched across plants (thesis §6.1, as processes). Realtime plants
+    count (cumulatively) ``deadline_misses``, the answers sent after the plant's next
+    decision state had arrived, and ``state_gaps``, plant ticks whose state never came;
+    both stay 0 in lockstep. ``answers`` counts the commands sent to plants.
     """
 
     def __init__(self, node, executor, namespaces, timeout=10.0):
@@ -48,7 +59,11 @@ class RemotePlants:
         self.num_envs = len(self.namespaces)
         self.timeout = float(timeout)
         self.hold_steps = None
+        self.mode = None
+        self.answers = self.deadline_misses = self.state_gaps = 0
         self.state = np.zeros((self.num_envs, 4))
+        self._declared = None                                # parameter names per plant
+        self._driving = np.zeros(self.num_envs, bool)        # realtime: commanded since reset
         self._inbox = [deque() for _ in self.namespaces]     # raw CDR as received
         self._pending = [[] for _ in self.namespaces]        # decoded new states
         self._last_tick = [-1] * self.num_envs
@@ -83,20 +98,47 @@ class RemotePlants:
         return f"plant{'s' if len(names) > 1 else ''} {', '.join(names)}"
 
     def connect(self):
-        """Wait until every plant's topics, reset and parameter services are matched."""
+        """Wait until every plant's topics, reset and parameter services are matched, then
+        read the plants' ``mode`` (JobError unless all declare the same one)."""
         for ns, client, publisher, subscription in zip(
                 self.namespaces, self._reset_clients, self._publishers, self._subscriptions):
             self._spin_until(lambda: client.service_is_ready()
                              and publisher.get_subscription_count() > 0
                              and subscription.get_publisher_count() > 0,
                              f"plant {ns}")
-        self._parameter_clients = [
-            self.node.create_client(SetParameters, self._parameter_service(ns))
-            for ns in self.namespaces]
-        for ns, client in zip(self.namespaces, self._parameter_clients):
-            self._spin_until(client.service_is_ready, f"plant {ns}: its parameter service")
+        self._parameter_clients = []
+        for ns in self.namespaces:
+            node = self._parameter_node(ns)
+            self._parameter_clients.append({
+                name: self.node.create_client(kind, f"{node}/{name}")
+                for name, kind in PARAMETER_SERVICES.items()})
+        for ns, clients in zip(self.namespaces, self._parameter_clients):
+            self._spin_until(lambda: all(c.service_is_ready() for c in clients.values()),
+                             f"plant {ns}: its parameter services")
         self._settle_sharing()
+        self._read_mode()
         return self
+
+    def _read_mode(self):
+        """``mode`` and the declared parameter names of every plant."""
+        everything = {i: ListParameters.Request() for i in range(self.num_envs)}
+        self._declared = [set(answer.result.names) for answer in
+                          self._call_each("list_parameters", everything, "listing parameters")]
+        for ns, names in zip(self.namespaces, self._declared):
+            if "mode" not in names:
+                raise JobError(f"plant {ns} declares no 'mode' parameter (a plant of DESIGN §3 "
+                               f"has one of {', '.join(MODES)})")
+        mode = {i: GetParameters.Request(names=["mode"]) for i in range(self.num_envs)}
+        modes = [answer.values[0].string_value for answer in
+                 self._call_each("get_parameters", mode, "reading mode")]
+        for ns, value in zip(self.namespaces, modes):
+            if value not in MODES:
+                raise JobError(f"plant {ns} has mode {value!r}; known: {', '.join(MODES)}")
+        if len(set(modes)) > 1:
+            raise JobError("plants of both modes in one run (" + ", ".join(
+                f"{ns} {value}" for ns, value in zip(self.namespaces, modes)) + "); drive "
+                "lockstep and realtime plants in separate runs")
+        self.mode = modes[0]
 
     def _settle_sharing(self):
         """Wait until every plant is alone (up to SHARING_SETTLE_SEC), else JobError."""
@@ -124,39 +166,30 @@ class RemotePlants:
             if problem is not None:
                 raise JobError(f"plant {self.namespaces[i]}: {problem}")
 
-    def _parameter_service(self, namespace):
-        """``<namespace>/<node>/set_parameters`` of the plant node (sim or bridge) living
-        in ``namespace``, once the ROS graph lists it."""
+    def _parameter_node(self, namespace):
+        """``<namespace>/<node>``, the plant node (sim or bridge) living in ``namespace``
+        (the owner of a ``set_parameters`` service there), once the ROS graph lists it."""
         found = []
 
         def lookup():
             for service, _ in self.node.get_service_names_and_types():
                 head, _, tail = service.rpartition("/")
                 if tail == "set_parameters" and head.rpartition("/")[0] == namespace:
-                    found.append(service)
+                    found.append(head)
                     return True
             return False
 
         self._spin_until(lookup, f"plant {namespace}: a node with parameters in {namespace}")
         return found[0]
 
-    def configure(self, initial_state, hold_steps, seed=None):
-        """Set every plant's ``initial_state`` (the task's start) and ``hold_steps`` (the
-        action repeat), so one command returns one action's ticks; with ``seed``, plant i
-        is reseeded ``seed + i``: the episodes of in-process env i of the same seed."""
-        requests = {}
-        for i in range(self.num_envs):
-            parameters = [Parameter("initial_state", value=initial_state),
-                          Parameter("hold_steps", value=int(hold_steps))]
-            if seed is not None:
-                parameters.append(Parameter("seed", value=int(seed) + i))
-            requests[i] = SetParameters.Request(
-                parameters=[p.to_parameter_msg() for p in parameters])
-        # A service's first response can be lost to discovery (the server may not know
-        # the client's response reader yet, though the client sees the server): the same
-        # request is sent again every PARAMETER_RESEND_SEC until one answer comes. Setting
-        # the same values twice before any reset changes nothing, the reseed included.
-        calls = {i: [self._parameter_clients[i].call_async(r)] for i, r in requests.items()}
+    def _call_each(self, service, requests, what):
+        """Call parameter ``service`` of plant i with ``requests[i]``; the responses in
+        plant order. A service's first response can be lost to discovery (the server may
+        not know the client's response reader yet, though the client sees the server): the
+        same request is sent again every PARAMETER_RESEND_SEC until one answer comes, so
+        a request must be one that may be served twice."""
+        clients = {i: self._parameter_clients[i][service] for i in requests}
+        calls = {i: [clients[i].call_async(r)] for i, r in requests.items()}
         resend_at = [time.monotonic() + PARAMETER_RESEND_SEC]
 
         def answered(i):
@@ -167,13 +200,32 @@ class RemotePlants:
                 resend_at[0] += PARAMETER_RESEND_SEC
                 for i in calls:
                     if answered(i) is None:
-                        calls[i].append(self._parameter_clients[i].call_async(requests[i]))
+                        calls[i].append(clients[i].call_async(requests[i]))
             return all(answered(i) is not None for i in calls)
 
         self._spin_until(all_answered, lambda: "plants " + ", ".join(
-            self.namespaces[i] for i in calls if answered(i) is None) + " (setting parameters)")
-        for i in calls:
-            for result in answered(i).result().results:
+            self.namespaces[i] for i in calls if answered(i) is None) + f" ({what})")
+        return [answered(i).result() for i in sorted(requests)]
+
+    def configure(self, initial_state, hold_steps, seed=None):
+        """Set every plant's ``initial_state`` (the task's start); ``hold_steps`` (the action
+        repeat) is the plant's in lockstep, so one command returns one action's ticks, and
+        the agent's own count of states per answer in realtime. With ``seed``, a plant that
+        declares one (the sim; the bridge has none) is reseeded ``seed + i``: the episodes
+        of in-process env i of the same seed."""
+        requests = {}
+        for i in range(self.num_envs):
+            parameters = [Parameter("initial_state", value=initial_state)]
+            if self.mode == "lockstep":
+                parameters.append(Parameter("hold_steps", value=int(hold_steps)))
+            if seed is not None and "seed" in self._declared[i]:
+                parameters.append(Parameter("seed", value=int(seed) + i))
+            requests[i] = SetParameters.Request(
+                parameters=[p.to_parameter_msg() for p in parameters])
+        # Setting the same values twice before any reset changes nothing, the reseed included.
+        for i, answer in enumerate(self._call_each("set_parameters", requests,
+                                                   "setting parameters")):
+            for result in answer.results:
                 if not result.successful:
                     raise JobError(f"plant {self.namespaces[i]} refused its parameters: "
                                    f"{result.reason}")
@@ -183,8 +235,11 @@ class RemotePlants:
     def reset(self, indices, start=None):
         """Reset plants ``indices``; returns their initial states (len, 4). ``start`` is
         the plants' own ``initial_state`` (set by :meth:`configure`). States older than
-        the episode's first tick (a plant's transient-local history) are skipped."""
+        the episode's first tick (a plant's transient-local history, a realtime plant's
+        stream before the reset) are skipped."""
         self._check_alone(indices)
+        for i in indices:
+            self._pending[i].clear()
         futures = {i: self._reset_clients[i].call_async(Trigger.Request()) for i in indices}
         self._spin_until(lambda: all(f.done() for f in futures.values()),
                          lambda: "plants " + ", ".join(self.namespaces[i] for i, f in
@@ -195,6 +250,7 @@ class RemotePlants:
             if not response.success:
                 raise JobError(f"plant {self.namespaces[i]} failed to reset: {response.message}")
             self._last_tick[i] = contract.reset_tick(response.message) - 1
+        self._driving[list(indices)] = True
         self._spin_until(lambda: all(self._collect(i, 1) for i in indices),
                          lambda: f"{self._silent(indices, 1)} (initial state after reset)")
         for i in indices:
@@ -206,26 +262,43 @@ class RemotePlants:
 
     def _collect(self, i, count):
         """Move plant i's new states (ticks after the last one taken) from the inbox into
-        its pending list; True once ``count`` are pending."""
+        its pending list; True once ``count`` are pending. Ticks skipped in plant time
+        count as ``state_gaps``."""
         inbox, pending = self._inbox[i], self._pending[i]
         while inbox and len(pending) < count:
             tick, state, _ = self._codec.unpack(inbox.popleft())
             if tick > self._last_tick[i]:
+                self.state_gaps += tick - self._last_tick[i] - 1
                 self._last_tick[i] = tick
                 pending.append(state)
         return len(pending) >= count
 
+    def _take_arrived(self, indices, count):
+        """Take the states that have reached this process into the pending lists, without
+        blocking (spin until a spin brings none), stopping once each of ``indices`` holds
+        ``count``."""
+        while not all([self._collect(i, count) for i in indices]):    # every plant, each time
+            arrived = sum(map(len, self._inbox))
+            self.executor.spin_once(timeout_sec=0)
+            if sum(map(len, self._inbox)) == arrived:
+                return
+
     def advance(self, voltage, ticks, active=None):
         """Send one command to every (``active``) plant; returns the (ticks + 1, N, 4)
-        trajectory. Idle plants are not commanded: their rows repeat their last state."""
+        trajectory: the last state, then the next ``ticks`` states each plant produced.
+        Idle plants are not commanded (a realtime one gets 0 V once): their rows repeat
+        their last state."""
         if ticks != self.hold_steps:
             raise ValueError(f"plants hold each command for {self.hold_steps} ticks, "
                              f"asked for {ticks}: call configure() first")
         commanded = np.flatnonzero(np.ones(self.num_envs, bool) if active is None else active)
         voltage = np.broadcast_to(voltage, self.num_envs)
         self._commands += 1
+        self.answers += len(commanded)
         if self._commands % SHARING_CHECK_PERIOD == 0:
             self._check_alone(commanded)
+        if self.mode == "realtime":
+            self._count_late_answers(commanded, ticks)
         for i in commanded:
             self._publishers[i].publish(contract.pack_float64(float(voltage[i])))
         self._spin_until(lambda: all(self._collect(i, ticks) for i in commanded),
@@ -234,12 +307,33 @@ class RemotePlants:
         for i in commanded:
             trajectory[1:, i] = self._pending[i][:ticks]
             del self._pending[i][:ticks]
+        if self.mode == "realtime":
+            self._idle_the_rest(commanded)
         if not np.isfinite(trajectory).all():
             i = int(np.flatnonzero(~np.isfinite(trajectory).all(axis=(0, 2)))[0])
             raise JobError(f"plant {self.namespaces[i]} sent a non-finite state "
                            f"{trajectory[:, i][~np.isfinite(trajectory[:, i]).all(axis=1)][0]}")
         self.state = trajectory[-1].copy()
         return trajectory
+
+    def _count_late_answers(self, commanded, ticks):
+        """Realtime: the answer to a plant's decision state (the last state the agent took)
+        is late when the plant's next one, ``ticks`` states on, has already reached this
+        process: the agent answered after the period (docs/realtime.md)."""
+        self._take_arrived(commanded, ticks)
+        self.deadline_misses += sum(len(self._pending[i]) >= ticks for i in commanded)
+
+    def _idle_the_rest(self, commanded):
+        """Realtime: a plant that is not commanded any more gets 0 V once, and the states it
+        goes on streaming are dropped (its next episode starts with a reset)."""
+        idle = np.ones(self.num_envs, bool)
+        idle[commanded] = False
+        for i in np.flatnonzero(idle):
+            if self._driving[i]:
+                self._publishers[i].publish(contract.pack_float64(0.0))
+                self._driving[i] = False
+            self._inbox[i].clear()
+            self._pending[i].clear()
 
     def random_state(self):
         """None: the plants' generators live in their processes (reseeded by configure)."""
@@ -253,7 +347,8 @@ class RemotePlants:
             self.node.destroy_publisher(entity)
         for entity in self._subscriptions:
             self.node.destroy_subscription(entity)
-        for entity in self._reset_clients + list(self._parameter_clients or []):
+        for entity in self._reset_clients + [client for clients in self._parameter_clients or []
+                                             for client in clients.values()]:
             self.node.destroy_client(entity)
 
 
@@ -296,6 +391,12 @@ def make_task_env(task_id, plants, transport, seed, node=None, executor=None,
     spec = tasks.get_task(task_id)
     if transport == "local":
         return tasks.VecTaskEnv(task_id, len(plants), seed=seed, model=model)
-    remote = RemotePlants(node, executor, plants, timeout).connect()
+    remote = RemotePlants(node, executor, plants, timeout).connect()   # lockstep or realtime
     remote.configure(spec.start, spec.action_repeat, seed)
     return tasks.VecTaskEnv(task_id, len(plants), plant=remote)
+
+
+def timing_summary(plants):
+    """'N deadline misses in M answers, G state gaps' of realtime ``plants`` so far."""
+    return (f"{plants.deadline_misses} deadline misses in {plants.answers} answers, "
+            f"{plants.state_gaps} state gaps")

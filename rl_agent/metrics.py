@@ -23,6 +23,8 @@ EPOCH_FIELDS = (
     "update_time",           # s spent in the algorithm update
     "intrinsic_time",        # s spent computing intrinsic rewards
     "wall_time",             # s since the run started (summed over resumed sessions)
+    "deadline_misses",       # realtime plants: answers sent after the period (0 otherwise)
+    "state_gaps",            # realtime plants: ticks whose state never arrived (0 otherwise)
 )
 
 

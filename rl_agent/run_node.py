@@ -5,7 +5,8 @@
 ``checkpoint`` is a run directory (or its ``checkpoint.pt``); the algorithm, config and
 task come from the run's ``run.json`` (``task`` may override it). ``plants``,
 ``transport``, ``timeout``, ``seed``, ``model`` as for ``train``. Prints the return of
-every episode, raw and as a fraction of the task's maximum.
+every episode, raw and as a fraction of the task's maximum, and, on realtime plants, the
+deadline misses of the run (docs/realtime.md).
 """
 import os
 
@@ -13,7 +14,8 @@ import numpy as np
 import torch
 
 from cartpole_sim import physics, tasks
-from cartpole_sim.plant_client import TRANSPORTS, check_transport, declare_plants, make_task_env
+from cartpole_sim.plant_client import (TRANSPORTS, check_transport, declare_plants,
+                                       make_task_env, timing_summary)
 from cartpole_sim.ros_common.params import ParamSpec, StartupError, declare_parameters
 from cartpole_sim.ros_common.process import run_job
 from rl_agent.algorithms.registry import ALGORITHM_CLASSES
@@ -84,6 +86,8 @@ def run(node, executor):
     mean = rollout.episode_returns.mean()
     print(f"run: mean return {mean:.1f} ({env.spec.fraction_of_max(mean):.3f} of max)",
           flush=True)
+    if params["transport"] == "ros" and env.plant.mode == "realtime":
+        print(f"run: {timing_summary(env.plant)}", flush=True)
     return 0
 
 

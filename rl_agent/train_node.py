@@ -6,8 +6,10 @@
 The parameters are :data:`PARAMETERS` plus ``plants`` and any config key
 (``-p delta:=0.02`` overrides the file); README's Training section lists them. Every
 parameter and combination is checked before the run directory is written or a plant is
-contacted (``-p check:=true`` stops there). Progress is printed per epoch and published
-on ``~/metrics/epoch`` (Float64MultiArray, fields ``rl_agent.metrics.EPOCH_FIELDS``).
+contacted (``-p check:=true`` stops there). Plants may be lockstep or realtime (all of one
+mode); on realtime plants each epoch counts its deadline misses (docs/realtime.md).
+Progress is printed per epoch and published on ``~/metrics/epoch`` (Float64MultiArray,
+fields ``rl_agent.metrics.EPOCH_FIELDS``).
 """
 import torch
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -165,11 +167,13 @@ def train(node, executor):
     except RunDirError as error:
         raise JobError(str(error)) from None
     publisher = node.create_publisher(Float64MultiArray, "~/metrics/epoch", 100)
+    remote = params["transport"] == "ros"
     print(f"train: {params['algo']} ({config['name']}) on {params['task']}, "
-          f"{len(plants)} plant(s) over {params['transport']}, {epochs} epochs, "
-          f"run directory {run_dir.path}", flush=True)
+          f"{len(plants)} {env.plant.mode + ' ' if remote else ''}plant(s) over "
+          f"{params['transport']}, {epochs} epochs, run directory {run_dir.path}", flush=True)
     trainer = Trainer(agent, env, run_dir, epochs, progress=lambda line: print(line, flush=True),
-                      publish=lambda row: publisher.publish(epoch_message(row)))
+                      publish=lambda row: publisher.publish(epoch_message(row)),
+                      timing=env.plant if remote else None)
     try:
         trainer.run()
     except (RunDirError, NonFiniteError) as error:

@@ -1,6 +1,7 @@
 """The algorithm-independent training loop (no ROS): epochs, metrics, checkpoints, resume,
 progress. An algorithm is an :class:`Agent`; the env is a
-:class:`cartpole_sim.tasks.VecTaskEnv` whose plants are in-process or remote.
+:class:`cartpole_sim.tasks.VecTaskEnv` whose plants are in-process or remote; remote plants
+report their timing (:class:`PlantTiming`) into every epoch's row.
 """
 import time
 from dataclasses import dataclass, field
@@ -48,6 +49,15 @@ class Agent(Protocol):
         """Restore what :meth:`state_dict` returned."""
 
 
+@runtime_checkable
+class PlantTiming(Protocol):
+    """What plants driven in real time count, cumulatively (``plant_client.RemotePlants``;
+    both stay 0 in lockstep): the epoch row reports the growth of each over the epoch."""
+
+    deadline_misses: int    # answers sent after the plant's next decision state had arrived
+    state_gaps: int         # plant ticks whose state never reached the agent
+
+
 def format_duration(seconds):
     seconds = int(round(seconds))
     if seconds >= 3600:
@@ -58,14 +68,16 @@ def format_duration(seconds):
 
 
 class Trainer:
-    """Runs ``epochs`` epochs of ``agent`` on ``env``, resuming from ``run_dir``."""
+    """Runs ``epochs`` epochs of ``agent`` on ``env``, resuming from ``run_dir``;
+    ``timing`` is what the env's remote plants count (None: in-process plants, no misses)."""
 
     def __init__(self, agent: Agent, env: VecTaskEnv, run_dir, epochs, progress=print,
-                 publish=None):
+                 publish=None, timing: Optional[PlantTiming] = None):
         self.agent, self.env, self.run_dir = agent, env, run_dir
         self.epochs = int(epochs)
         self.progress = progress
         self.publish = publish or (lambda row: None)
+        self.timing = timing
         self.epoch = 0
         self.total_samples = 0
         self.wall_time = 0.0
@@ -122,10 +134,12 @@ class Trainer:
         spec = self.env.spec
         while self.epoch < self.epochs:
             committed = self.epoch
+            counts_before = self._timing_counts()
             if self.agent.intrinsic is not None:
                 self.agent.intrinsic.set_epoch(self.epoch)
             try:          # a non-finite number stops the run: the last good checkpoint stays
                 result = self.agent.run_epoch(self.env)
+                misses, gaps = np.subtract(self._timing_counts(), counts_before).tolist()
                 self.epoch += 1
                 session_epochs += 1
                 self.total_samples += result.samples
@@ -139,7 +153,8 @@ class Trainer:
                     episode_length_mean=float(result.episode_lengths.mean()),
                     samples=int(result.samples), total_samples=self.total_samples,
                     sample_time=result.sample_time, update_time=result.update_time,
-                    intrinsic_time=result.intrinsic_time, wall_time=self.wall_time)
+                    intrinsic_time=result.intrinsic_time, wall_time=self.wall_time,
+                    deadline_misses=misses, state_gaps=gaps)
                 row.update({k: float(v) for k, v in result.statistics.items()})
                 self.checkpoint(row)
             except NonFiniteError as error:
@@ -155,5 +170,13 @@ class Trainer:
             self.progress(f"epoch {self.epoch}/{self.epochs}  return {row['return_mean']:.1f} "
                           f"({row['return_fraction']:.3f} of max)  samples {result.samples} "
                           f"(total {self.total_samples})  {rate:,.0f} samples/s  "
-                          f"ETA {format_duration(eta)}")
+                          f"ETA {format_duration(eta)}"
+                          + (f"  deadline misses {misses}" if misses else "")
+                          + (f"  state gaps {gaps}" if gaps else ""))
         return rows
+
+    def _timing_counts(self):
+        """(deadline misses, state gaps) so far."""
+        if self.timing is None:
+            return 0, 0
+        return self.timing.deadline_misses, self.timing.state_gaps
