@@ -123,6 +123,12 @@ class Client:
         return len(self.outbox) <= MAX_OUTBOX
 
     def close(self):
+        """Close after reading what the client sent (unread bytes would make it a reset)."""
+        try:
+            while self.sock.recv(RECEIVE_SIZE):
+                pass
+        except OSError:
+            pass
         self.sock.close()
 
 
@@ -201,7 +207,7 @@ class FakeDeviceServer:
     def _accept(self):
         try:
             sock, address = self.listener.accept()
-        except BlockingIOError:
+        except OSError:            # nothing to accept after all, or a client that gave up
             return
         if self.client is not None:
             log(f"refused {address[0]}:{address[1]}: {self.client.address} is connected "

@@ -416,3 +416,14 @@ def test_replay_over_tcp_logs_every_command(device, tmp_path):
     lines = [line.split() for line in log_path.read_text().splitlines()]
     assert [float(volts) for _, volts in lines] == [1.0, -2.5, 3.75]
     assert all(float(t) >= 0 for t, _ in lines)
+
+
+def test_hold_upright_and_jitter_without_drift(device):
+    client = device.connect(device("--hold-upright", "--jitter-ms", "3"))
+    client.read_for(1.2)                     # 0 V throughout: the pole is held after 0.5 s
+    times = client.sample_times()
+    assert rate_of(times) == pytest.approx(500.0, rel=0.02)
+    lateness = times - (times[0] + np.arange(len(times)) * link.DEVICE_PERIOD)
+    assert np.ptp(lateness) > 0.0015         # spread by the jitter, not drifting (the rate)
+    theta_raw = [s[1] for s in client.samples()]
+    assert theta_raw[-1] == math.pi and theta_raw.count(math.pi) > 200
