@@ -125,7 +125,7 @@ def test_replay_streams_the_recording_exactly_then_holds_its_last_sample():
     np.testing.assert_array_equal(samples[:len(recorded), [0, 2, 3]], recorded[:, [0, 2, 3]])
     theta_raw = samples[:len(recorded), 1]
     assert np.abs(np.diff(theta_raw)).max() < 1.0              # unwrapped: continuous
-    np.testing.assert_allclose(physics.wrap_angle(theta_raw), recorded[:, 1], atol=1e-12)
+    np.testing.assert_array_equal(physics.wrap_angle(theta_raw), recorded[:, 1])
     assert model.source.finished
     assert all(tuple(s) == tuple(samples[len(recorded) - 1]) for s in samples[len(recorded):])
     with pytest.raises(ValueError, match="rollout 5 out of range"):
