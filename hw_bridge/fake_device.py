@@ -123,12 +123,6 @@ class Client:
         return len(self.outbox) <= MAX_OUTBOX
 
     def close(self):
-        """Close after reading what the client sent (unread bytes would make it a reset)."""
-        try:
-            while self.sock.recv(RECEIVE_SIZE):
-                pass
-        except OSError:
-            pass
         self.sock.close()
 
 
@@ -218,23 +212,31 @@ class FakeDeviceServer:
         log(f"client {self.client.address} connected")
 
     def _receive(self):
-        try:
-            data = self.client.sock.recv(RECEIVE_SIZE)
-        except BlockingIOError:
-            return
-        except OSError as error:
-            self._drop(f"connection error: {error}")
-            return
-        if not data:
-            self._drop("client closed the connection")
-            return
-        now = time.monotonic()
-        for volts in self.client.commands(data):
-            self.model.command(volts)
-            if self.command_log:
-                self.command_log.write(f"{now - self.started:.6f} {volts!r}\n")
+        why = self._read()
+        if why:
+            self._drop(why)
+
+    def _read(self):
+        """Act on every command the client has sent so far; why it is gone, or None."""
+        while True:
+            try:
+                data = self.client.sock.recv(RECEIVE_SIZE)
+            except BlockingIOError:
+                return None
+            except OSError as error:
+                return f"connection error: {error}"
+            if not data:
+                return "client closed the connection"
+            now = time.monotonic()
+            for volts in self.client.commands(data):
+                self.model.command(volts)
+                if self.command_log:
+                    self.command_log.write(f"{now - self.started:.6f} {volts!r}\n")
 
     def _drop(self, why):
+        """Close the connection, after taking the commands already sent (every command
+        that reached the device is logged, and unread bytes would make the close a reset)."""
+        self._read()
         log(f"client {self.client.address}: {why}; holding {self.model.volts:g} V")
         self.client.close()
         self.client = None
