@@ -295,12 +295,12 @@ class RemotePlants:
         voltage = np.broadcast_to(voltage, self.num_envs)
         self._commands += 1
         self.answers += len(commanded)
-        if self._commands % SHARING_CHECK_PERIOD == 0:
-            self._check_alone(commanded)
         if self.mode == "realtime":
             self._count_late_answers(commanded, ticks)
         for i in commanded:
             self._publishers[i].publish(contract.pack_float64(float(voltage[i])))
+        if self._commands % SHARING_CHECK_PERIOD == 0:     # while the plants tick
+            self._check_alone(commanded)
         self._spin_until(lambda: all(self._collect(i, ticks) for i in commanded),
                          lambda: f"{self._silent(commanded, ticks)} (states after a command)")
         trajectory = np.repeat(self.state[None], ticks + 1, axis=0)

@@ -14,6 +14,57 @@ SLOW_STEPS = 10
 SLOW_ANSWER_SEC = 0.03      # three periods of 10 ms
 
 
+class _CountingPlants:
+    """A realtime plant's counters (a PlantTiming), moved by :class:`_Agent`."""
+
+    deadline_misses = 0
+    state_gaps = 0
+
+
+class _Agent:
+    """An Agent whose epoch n only adds n - 1 deadline misses (and 2 gaps in epoch 3)."""
+
+    intrinsic = None
+
+    def __init__(self, timing):
+        self.timing, self.epochs = timing, 0
+
+    def run_epoch(self, env):
+        from rl_agent.trainer import EpochResult
+        self.epochs += 1
+        self.timing.deadline_misses += self.epochs - 1
+        self.timing.state_gaps += 2 if self.epochs == 3 else 0
+        one = np.ones(1)
+        return EpochResult(one, one, one, 1, 0.1, 0.1)
+
+    def act_deterministic(self, obs):
+        return np.zeros((len(obs), 1))
+
+    def state_dict(self):
+        return {"epochs": self.epochs}
+
+    def load_state_dict(self, state):
+        self.epochs = state["epochs"]
+
+
+def test_each_epoch_reports_the_misses_and_gaps_of_its_own_steps(tmp_path):
+    from cartpole_sim.tasks import VecTaskEnv
+    from rl_agent.run_dir import RunDir
+    from rl_agent.trainer import Agent, PlantTiming, Trainer
+    timing, lines = _CountingPlants(), []
+    agent = _Agent(timing)
+    assert isinstance(timing, PlantTiming) and isinstance(agent, Agent)
+    rows = Trainer(agent, VecTaskEnv("CartpoleStabShort-v0"), RunDir(str(tmp_path)), 3,
+                   progress=lines.append, timing=timing).run()
+    assert [(r["deadline_misses"], r["state_gaps"]) for r in rows] == [(0, 0), (1, 0), (2, 2)]
+    assert "deadline" not in lines[0] and lines[1].endswith("  deadline misses 1")
+    assert lines[2].endswith("  deadline misses 2  state gaps 2")
+    (tmp_path / "local").mkdir()
+    local = Trainer(_Agent(_CountingPlants()), VecTaskEnv("CartpoleStabShort-v0"),
+                    RunDir(str(tmp_path / "local")), 1, progress=lines.append).run()
+    assert local[0]["deadline_misses"] == local[0]["state_gaps"] == 0
+
+
 def _sim(ros_launch, namespace, mode="realtime"):
     return ros_launch("cartpole_sim", "sim", params={"mode": mode},
                       remaps={"__ns": namespace}, label=f"sim{namespace.replace('/', '_')}")
