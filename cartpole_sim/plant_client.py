@@ -128,9 +128,9 @@ class RemotePlants:
             if "mode" not in names:
                 raise JobError(f"plant {ns} declares no 'mode' parameter (a plant of DESIGN §3 "
                                f"has one of {', '.join(MODES)})")
-        mode = {i: GetParameters.Request(names=["mode"]) for i in range(self.num_envs)}
+        ask = {i: GetParameters.Request(names=["mode"]) for i in range(self.num_envs)}
         modes = [answer.values[0].string_value for answer in
-                 self._call_each("get_parameters", mode, "reading mode")]
+                 self._call_each("get_parameters", ask, "reading mode")]
         for ns, value in zip(self.namespaces, modes):
             if value not in MODES:
                 raise JobError(f"plant {ns} has mode {value!r}; known: {', '.join(MODES)}")
