@@ -10,6 +10,7 @@ rules and the reset procedure are the ROS-free :mod:`hw_bridge.io_loop`,
 :mod:`hw_bridge.safety` and :mod:`hw_bridge.reset_procedure`.
 """
 import dataclasses
+import signal
 import struct
 import sys
 import time
@@ -111,16 +112,30 @@ class BridgeNode(LifecycleNode):
             self._pack = contract.JointStateCdr().pack
             self._make_interfaces()
             add_parameter_validation(self, PARAMETERS, self._apply_parameters)
+            self._halt_on_stop_signals()
+            if values["autostart"]:
+                self._autostart()
             self.get_logger().info(
                 f"ready: {values['host']}:{values['port']} max_voltage="
                 f"{values['max_voltage']:g} cmd_timeout={values['cmd_timeout']:g} "
                 f"initial_state={values['initial_state']} topics {self.state_topic} "
-                f"{self.command_topic} services {self.reset_service} {self.estop_service}")
-            if values["autostart"]:
-                self._autostart()
+                f"{self.command_topic} services {self.reset_service} {self.estop_service}"
+                + ("" if values["autostart"] else "; waiting for lifecycle configure"))
         except BaseException:
             self.destroy_node()     # 0 V and the DDS entities released before the exit
             raise
+
+    def _halt_on_stop_signals(self):
+        """SIGINT/SIGTERM engage the e-stop (0 V from the next tick, a running reset
+        stops) before the process's own handler starts the way out."""
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            previous = signal.getsignal(signum)
+
+            def halt(number, frame, previous=previous):
+                self.safety.engage_estop()
+                if callable(previous):
+                    previous(number, frame)
+            signal.signal(signum, halt)
 
     def _make_interfaces(self):
         ns = self.plant_namespace
@@ -155,7 +170,8 @@ class BridgeNode(LifecycleNode):
             loop.open()
         except LinkError as error:
             self._transition_error = str(error)
-            self.get_logger().error(f"configure refused: {error}")
+            if not self.values["autostart"]:      # autostart: the exit line says it
+                self.get_logger().error(f"configure refused: {error}")
             return TransitionCallbackReturn.FAILURE
         self.loop = loop
         loop.start()
@@ -202,8 +218,14 @@ class BridgeNode(LifecycleNode):
         self._state_pub.publish(self._pack(tick, *state, volts))
 
     def report(self, level, text):
+        # one call site per severity: rclpy refuses a call site whose severity changes
         logger = self.get_logger()
-        {"info": logger.info, "warning": logger.warning, "error": logger.error}[level](text)
+        if level == "error":
+            logger.error(text)
+        elif level == "warning":
+            logger.warning(text)
+        else:
+            logger.info(text)
 
     # -- commands and services ----------------------------------------------------------------
     def _on_command(self, data):
@@ -238,8 +260,7 @@ class BridgeNode(LifecycleNode):
         self.get_logger().info(f"reset to {start}: calibrate (once per connection), "
                                "centre, wait for the start")
         response.success, response.message = loop.reset(start)
-        log = self.get_logger().info if response.success else self.get_logger().error
-        log(f"reset: {response.message}")
+        self.report("info" if response.success else "error", f"reset: {response.message}")
         return response
 
     def _apply_parameters(self, changes):

@@ -216,14 +216,15 @@ class DeviceLoop:
     def _run(self):
         try:
             while self._running.is_set():
-                if not self.connected:
-                    self._reconnect()
-                    continue
                 try:
-                    self._cycle()
+                    if self.connected:
+                        self._cycle()
+                    else:
+                        self._reconnect()
                 except LinkError as error:
                     self._link_down(str(error))
                 except Exception as error:       # a bug must not leave volts on the motor
+                    self.link.close(final_volts=0.0)
                     self.sink.report("error", "I/O thread: " + traceback.format_exc())
                     self._link_down(f"bridge error {error!r}")
         finally:

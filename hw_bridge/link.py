@@ -121,8 +121,9 @@ class DeviceLink:
             raise LinkError(f"not connected to {self.where()}")
         deadline = time.monotonic() + self.silence_timeout
         while len(self._buffer) < SAMPLE_SIZE:
-            if not self._receive(deadline - time.monotonic()) and \
-                    time.monotonic() >= deadline:
+            if self._receive(deadline - time.monotonic()) or time.monotonic() < deadline:
+                continue
+            if not self._receive(0.0):        # a last look: this process may have slept
                 raise LinkError(f"no sample from {self.where()} for "
                                 f"{self.silence_timeout * 1000:g} ms")
         while self._receive(0.0):

@@ -1,0 +1,140 @@
+"""The device protocol's client (hw_bridge.link) against a tiny TCP server in the test:
+whole samples from short reads, the newest of a backlog, 8-byte commands, clear errors."""
+import socket
+import threading
+import time
+
+import pytest
+
+from hw_bridge import link
+from hw_bridge.link import DeviceLink, LinkError, pack_sample, rate_problem
+
+
+class TinyServer:
+    """Accepts one client; the test writes raw bytes to it and reads what it sent."""
+
+    def __init__(self):
+        self.listener = socket.create_server(("127.0.0.1", 0))
+        self.port = self.listener.getsockname()[1]
+        self.client = None
+        self._accepted = threading.Thread(target=self._accept, daemon=True)
+        self._accepted.start()
+
+    def _accept(self):
+        self.client, _ = self.listener.accept()
+
+    def connected(self, timeout=5.0):
+        self._accepted.join(timeout)
+        assert self.client is not None, "no client connected"
+        return self.client
+
+    def received(self, size, timeout=5.0):
+        sock = self.connected()
+        sock.settimeout(timeout)
+        data = b""
+        while len(data) < size:
+            chunk = sock.recv(size - len(data))
+            if not chunk:
+                break
+            data += chunk
+        return data
+
+    def close(self):
+        for sock in (self.client, self.listener):
+            if sock is not None:
+                sock.close()
+
+
+@pytest.fixture
+def server():
+    made = TinyServer()
+    yield made
+    made.close()
+
+
+@pytest.fixture
+def client(server):
+    device = DeviceLink("127.0.0.1", server.port)
+    device.connect()
+    server.connected()
+    yield device
+    device.close(final_volts=None)
+
+
+def test_codec_is_big_endian_32_and_8_bytes():
+    data = pack_sample(0.5, -1.0, 2.0, 3.0)
+    assert len(data) == 32 and data[:8] == bytes.fromhex("3fe0000000000000")
+    assert link.unpack_sample(data) == (0.5, -1.0, 2.0, 3.0)
+    assert link.pack_command(-2.5) == bytes.fromhex("c004000000000000")
+    assert link.unpack_command(link.pack_command(1.25)) == 1.25
+
+
+def test_the_connection_is_nodelay(client):
+    assert client._socket.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY)
+
+
+def test_short_reads_make_one_whole_sample(server, client):
+    data = pack_sample(0.1, 0.2, 0.3, 0.4)
+    sock = server.connected()
+    for piece in (data[:3], data[3:17], data[17:31]):
+        sock.sendall(piece)
+        time.sleep(0.005)
+    sender = threading.Timer(0.01, lambda: sock.sendall(data[31:]))
+    sender.start()
+    assert client.read_newest() == ((0.1, 0.2, 0.3, 0.4), 1)
+    sender.join()
+    assert (client.samples, client.dropped) == (1, 0)
+
+
+def test_a_backlog_is_drained_keeping_the_newest(server, client):
+    sock = server.connected()
+    sock.sendall(b"".join(pack_sample(i, 0.0, 0.0, 0.0) for i in range(5))
+                 + pack_sample(9.0, 0, 0, 0)[:10])
+    reads = [client.read_newest()]
+    while sum(count for _, count in reads) < 5:          # TCP may deliver it in parts
+        reads.append(client.read_newest())
+    assert reads[-1][0] == (4.0, 0.0, 0.0, 0.0) and sum(c for _, c in reads) == 5
+    assert (client.samples, client.dropped) == (5, 5 - len(reads))
+    sock.sendall(pack_sample(9.0, 0, 0, 0)[10:])         # the partial sample completes
+    assert client.read_newest() == ((9.0, 0.0, 0.0, 0.0), 1)
+
+
+def test_commands_are_8_bytes_and_close_sends_0_V(server, client):
+    client.send(1.5)
+    client.send(-7.25)
+    assert server.received(16) == link.pack_command(1.5) + link.pack_command(-7.25)
+    client.close()
+    assert server.received(8) == link.pack_command(0.0)
+    assert server.received(1, timeout=1.0) == b""                       # then closed
+    with pytest.raises(LinkError, match="not connected"):
+        client.send(1.0)
+
+
+def test_refused_closed_and_silent_are_clear_errors(server, client):
+    free = socket.create_server(("127.0.0.1", 0))
+    port = free.getsockname()[1]
+    free.close()
+    with pytest.raises(LinkError, match=rf"connection to 127.0.0.1:{port} refused"):
+        DeviceLink("127.0.0.1", port).connect()
+    start = time.monotonic()
+    with pytest.raises(LinkError, match=r"no sample from 127.0.0.1:\d+ for 50 ms"):
+        client.read_newest()
+    assert time.monotonic() - start >= 0.05
+    server.connected().close()
+    with pytest.raises(LinkError, match="closed the connection"):
+        client.read_newest()
+
+
+@pytest.mark.parametrize("rate, words", [
+    (500.0, None), (504.9, None), (495.1, None),
+    (100.2, "100.2 samples/s, not 500 ± 5 Hz: it seems to be the 100 Hz build"),
+    (249.0, "it seems to be the 250 Hz build"),
+    (506.0, "it seems to be the 500 Hz build"),
+    (333.0, "no known build of the server model sends at that rate"),
+])
+def test_rate_problems_name_the_build(rate, words):
+    problem = rate_problem(rate)
+    if words is None:
+        assert problem is None
+    else:
+        assert words in problem and "the bridge needs the 500 Hz build" in problem
