@@ -23,13 +23,15 @@ CORE = (
     "rl_agent.recording.format", "rl_agent.recording.definitions",
     "rl_agent.recording.writer", "rl_agent.recording.reader", "rl_agent.recording.salvage",
     "hw_bridge.link", "hw_bridge.safety", "hw_bridge.device_model", "hw_bridge.fake_device",
+    "hw_bridge.reset_procedure", "hw_bridge.io_loop",
 )
 ROS_MODULES = ("rclpy", "rcl_interfaces", "rosidl_runtime_py", "builtin_interfaces",
                "std_msgs", "std_srvs", "sensor_msgs", "diagnostic_msgs", "geometry_msgs",
                "visualization_msgs", "lifecycle_msgs")
 NODE_MODULES = ("cartpole_sim.sim_node", "cartpole_sim.controller_node",
                 "intrinsic_reward.node", "rl_agent.train_node", "rl_agent.run_node",
-                "rl_agent.recording.record_node", "rl_agent.recording.replay_node")
+                "rl_agent.recording.record_node", "rl_agent.recording.replay_node",
+                "hw_bridge.bridge_node")
 # What an algorithm may import of the project: the agent itself and the torch building
 # blocks it shares with the intrinsic models, which live below it (DESIGN §1).
 ALGORITHM_IMPORTS = ("rl_agent.", "intrinsic_reward.nets", "intrinsic_reward.optim")
