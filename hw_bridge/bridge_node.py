@@ -100,6 +100,7 @@ class BridgeNode(LifecycleNode):
         super().__init__("bridge", namespace="/cartpole", **node_kwargs)
         self.loop = None
         self._transition_error = ""
+        self._sharing = None              # the last isolation problem logged
         try:
             specs = PARAMETERS + (namespace_spec(self.get_namespace()),)
             values = declare_parameters(self, specs)
@@ -269,7 +270,20 @@ class BridgeNode(LifecycleNode):
             f"{name}={value}" for name, value in changes.items()))
 
     # -- diagnostics --------------------------------------------------------------------------
+    def _check_sharing(self):
+        """Log an isolation problem (DESIGN §3) when it appears or changes, and when it is
+        gone (the agent refuses a shared plant; the bridge itself obeys on, like the sim)."""
+        problem = contract.sharing_problem(self, self.plant_namespace)
+        if problem == self._sharing:
+            return
+        if problem is None:
+            self.get_logger().info("one plant, one commander again")
+        else:
+            self.get_logger().error(problem)
+        self._sharing = problem
+
     def _publish_diagnostics(self):
+        self._check_sharing()
         state, reason = self.safety.status()
         loop = self.loop
         values = dataclasses.asdict(self.safety.counters)

@@ -2,12 +2,15 @@
 DDS, each in its own process. The device's command log (``--log-commands``) is the
 truth: the published efforts must be exactly the commands it received, in order, and
 every safety behaviour is asserted on those, never on sleeps."""
+import bisect
 import math
 import re
 import signal
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64
@@ -49,11 +52,11 @@ class BridgeClient:
         self.rt = ros_node("bridge_test")
         node = self.rt.node
         self.codec = contract.JointStateCdr()
-        self.states = []                   # (k, (x, θ, ẋ, θ̇), volts)
+        self.states = []                   # (k, (x, θ, ẋ, θ̇), volts), k increasing
+        self.ticks = []
         self.estop_states = []
         self.diagnostics = []
-        node.create_subscription(JointState, f"{namespace}/joint_states",
-                                 lambda data: self.states.append(self.codec.unpack(data)),
+        node.create_subscription(JointState, f"{namespace}/joint_states", self._on_state,
                                  contract.STATE_QOS, raw=True)
         node.create_subscription(Bool, f"{namespace}/estop_state",
                                  lambda msg: self.estop_states.append(msg.data), LATCHED)
@@ -63,6 +66,11 @@ class BridgeClient:
                                          contract.COMMAND_QOS)
         self.reset_client = node.create_client(Trigger, f"{namespace}/reset")
         self.estop_client = node.create_client(SetBool, f"{namespace}/estop")
+
+    def _on_state(self, data):
+        state = self.codec.unpack(data)
+        self.states.append(state)
+        self.ticks.append(state[0])
 
     def wait_for_states(self, count=50):
         self.rt.spin_until(lambda: len(self.states) >= count, message=f"{count} states")
@@ -80,7 +88,8 @@ class BridgeClient:
             self.rt.spin_for(0.01)
 
     def after(self, tick):
-        return [s for s in self.states if s[0] > tick]
+        """The states of ticks after ``tick`` (cheap: predicates run between callbacks)."""
+        return self.states[bisect.bisect_right(self.ticks, tick):]
 
     def last_tick(self):
         return self.states[-1][0]
@@ -102,6 +111,15 @@ class BridgeClient:
             return next((s for s in self.diagnostics if text in s.message), None)
         return self.rt.spin_until(found, timeout, f"diagnostics saying {text!r}")
 
+    def transition(self, transition_id, node="/cartpole/bridge"):
+        """A lifecycle transition of the bridge; returns whether it succeeded."""
+        client = self.rt.node.create_client(ChangeState, f"{node}/change_state")
+        try:
+            request = ChangeState.Request(transition=Transition(id=transition_id))
+            return self.rt.call(client, request).success
+        finally:
+            self.rt.node.destroy_client(client)
+
     def status_values(self):
         return {kv.key: kv.value for kv in self.diagnostics[-1].values}
 
@@ -122,7 +140,7 @@ def test_safety_behaviours_through_the_bridge(ros_launch, ros_node, tmp_path):
     device, port, log = start_device(ros_launch, tmp_path, "--hold-upright", "--seed", "1")
     client = BridgeClient(ros_node)
     bridge = start_bridge(ros_launch, port, initial_state="upright", max_voltage=8.0)
-    bridge.wait_for_output(r"configured: 127\.0\.0\.1:\d+ sends 50\d\.\d samples/s")
+    bridge.wait_for_output(r"configured: 127\.0\.0\.1:\d+ sends (49[5-9]|50[0-5])\.\d samples/s")
     client.wait_for_states()
 
     # before the first reset no command is obeyed
@@ -210,6 +228,21 @@ def test_safety_behaviours_through_the_bridge(ros_launch, ros_node, tmp_path):
     client.rt.spin_until(lambda: client.status_values()["estops"] == "1")
     assert client.status_values()["hard_limit_faults"] == "1"
 
+    # deactivate: 0 V, commands ignored, states still published; activate: obeyed again
+    mark = client.last_tick()
+    client.drive(1.0, lambda: any(v == 1.0 for _, _, v in client.after(mark)))
+    assert client.transition(Transition.TRANSITION_DEACTIVATE)
+    mark = client.last_tick()
+    client.drive(1.0, lambda: len(client.after(mark)) >= 100)
+    assert not any(v for _, _, v in client.after(mark + 1)), "obeyed while inactive"
+    assert client.transition(Transition.TRANSITION_ACTIVATE)
+    client.drive(1.0, lambda: any(v == 1.0 for _, _, v in client.after(mark)))
+    values = client.status_values()
+    assert abs(float(values["rate_hz"]) - 500) < 50 and float(values["max_gap_ms"]) < 1000
+    assert {"reconnects", "watchdog_trips", "soft_limit_hits", "estop", "calibrated",
+            "nonfinite_commands", "state"} <= set(values)
+    assert values["calibrated"] == "True" and int(values["nonfinite_commands"]) == 1
+
     # SIGINT while the reset procedure drives the cart back to the centre: 0 V at once
     client.drive(-2.0, lambda: client.states[-1][1][0] < -0.2)
     mark = client.last_tick()
@@ -274,7 +307,7 @@ def test_refusals_at_start_and_a_failed_calibration(ros_launch, ros_node, tmp_pa
            for name, value in (("max_voltage", 12.0), ("port", 0),
                                ("initial_state", "sideways"), ("max_votlage", 3.0))]
     client = BridgeClient(ros_node)
-    bridge = start_bridge(ros_launch, frozen_port, label="bridge_frozen")
+    bridge = start_bridge(ros_launch, frozen_port, label="bridge_frozen", autostart=False)
     assert refused.wait() == 2
     line, = refused.stderr().strip().splitlines()
     assert line.startswith("bridge: error: configure failed: 127.0.0.1:")
@@ -283,6 +316,10 @@ def test_refusals_at_start_and_a_failed_calibration(ros_launch, ros_node, tmp_pa
         assert process.wait() == 2, process.output()
         line, = process.stderr().strip().splitlines()
         assert line.startswith("bridge: error:") and f"'{name}'" in line, line
+    bridge.wait_for_output("waiting for lifecycle configure")
+    assert client.reset().message == "reset: the bridge is not active"
+    assert client.transition(Transition.TRANSITION_CONFIGURE)
+    assert client.transition(Transition.TRANSITION_ACTIVATE)
     client.wait_for_states()
     response = client.reset()
     assert not response.success
