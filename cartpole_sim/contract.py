@@ -95,6 +95,9 @@ def sharing_problem(node, namespace):
     return None
 
 
+REFUSED = "refused:"     # how a plant's failed reset response starts when it is shared
+
+
 def reset_tick(response_message):
     """The tick k of the first state of the episode a reset started, from the Trigger
     response message ``episode=<n> tick=<k>`` of a plant."""

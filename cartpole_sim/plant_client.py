@@ -36,6 +36,7 @@ SHARING_CHECK_PERIOD = 20           # commands between checks that each plant is
 # (Fast DDS: 20 s), e.g. a resumed run's own killed predecessor: at connect, a sharing
 # problem must outlive this before it is taken for a live second commander.
 SHARING_SETTLE_SEC = 30.0
+REFUSED_RESET_RETRY_SEC = 0.5       # between resets a plant refused as shared
 
 
 class PlantTimeoutError(JobError):
@@ -237,18 +238,9 @@ class RemotePlants:
         the plants' own ``initial_state`` (set by :meth:`configure`). States older than
         the episode's first tick (a plant's transient-local history, a realtime plant's
         stream before the reset) are skipped."""
-        self._check_alone(indices)
         for i in indices:
             self._pending[i].clear()
-        futures = {i: self._reset_clients[i].call_async(Trigger.Request()) for i in indices}
-        self._spin_until(lambda: all(f.done() for f in futures.values()),
-                         lambda: "plants " + ", ".join(self.namespaces[i] for i, f in
-                                                       futures.items() if not f.done())
-                         + " (reset)")
-        for i, future in futures.items():
-            response = future.result()
-            if not response.success:
-                raise JobError(f"plant {self.namespaces[i]} failed to reset: {response.message}")
+        for i, response in self._reset_responses(indices).items():
             self._last_tick[i] = contract.reset_tick(response.message) - 1
         self._driving[list(indices)] = True
         self._spin_until(lambda: all(self._collect(i, 1) for i in indices),
@@ -259,6 +251,37 @@ class RemotePlants:
                 raise JobError(f"plant {self.namespaces[i]} sent a non-finite initial state "
                                f"{self.state[i]}")
         return self.state[list(indices)]
+
+    def _reset_responses(self, indices):
+        """{i: successful reset response} of plants ``indices``, after checking that each
+        is alone (JobError otherwise). A plant that refuses because it sees itself shared
+        (``contract.REFUSED``) while this node sees it alone is asked again for up to
+        SHARING_SETTLE_SEC: its view of a killed process's endpoints may lag ours."""
+        deadline = time.monotonic() + SHARING_SETTLE_SEC
+        responses, asking = {}, list(indices)
+        while asking:
+            self._check_alone(asking)
+            futures = {i: self._reset_clients[i].call_async(Trigger.Request()) for i in asking}
+            self._spin_until(lambda: all(f.done() for f in futures.values()),
+                             lambda: "plants " + ", ".join(self.namespaces[i] for i, f in
+                                                           futures.items() if not f.done())
+                             + " (reset)")
+            asking = []
+            for i, future in futures.items():
+                response = future.result()
+                if response.success:
+                    responses[i] = response
+                elif (response.message.startswith(contract.REFUSED)
+                      and time.monotonic() < deadline):
+                    asking.append(i)
+                else:
+                    raise JobError(f"plant {self.namespaces[i]} failed to reset: "
+                                   f"{response.message}")
+            if asking:
+                pause = time.monotonic() + REFUSED_RESET_RETRY_SEC
+                spin_until(self.executor, lambda: time.monotonic() >= pause,
+                           2 * REFUSED_RESET_RETRY_SEC, lambda: None)
+        return responses
 
     def _collect(self, i, count):
         """Move plant i's new states (ticks after the last one taken) from the inbox into

@@ -181,6 +181,12 @@ class SimNode(Node):
 
     # -- reset ------------------------------------------------------------------------------
     def _on_reset(self, request, response):
+        problem = contract.sharing_problem(self, self.plant_namespace)
+        self._log_sharing(problem)
+        if problem is not None:             # DESIGN §3: one commander, refused loudly
+            response.success = False
+            response.message = f"{contract.REFUSED} {problem}"
+            return response
         plant = self.plant
         state = plant.reset()
         self._held_command = self._voltage = 0.0
@@ -213,9 +219,9 @@ class SimNode(Node):
 
     def _log_sharing(self, problem):
         """Log an isolation problem (DESIGN §3) when it appears or changes, and when it is
-        gone. The agent refuses to drive a shared plant; the plant itself cannot tell a
-        live second commander from a killed one's endpoints, which stay in the graph until
-        their DDS lease ends, so it obeys on."""
+        gone. While there is one, resets are refused (no episode starts on a shared plant)
+        and the agent stops; a command still moves the plant (in lockstep, its states are
+        what the agent waits for, so the agent can say what it found)."""
         if problem == self._sharing:
             return
         if problem is None:

@@ -286,6 +286,17 @@ def test_bad_commands_are_refused_and_the_node_keeps_running(ros_launch, ros_nod
         wrong_node.destroy_node()
     finally:
         other.try_shutdown()
+    # a second client of the reset service: resets are refused, saying why, until it goes
+    rt = client.rt
+    intruder = rt.node.create_client(Trigger, "/cartpole/reset")
+    rt.spin_until(lambda: rt.node.count_clients("/cartpole/reset") == 2)
+    refused = rt.call(client.reset_client, Trigger.Request())
+    assert not refused.success
+    assert refused.message == ("refused: 2 clients drive /cartpole/reset; a plant has exactly "
+                               "one commander")
+    sim.wait_for_output(r"2 clients drive /cartpole/reset")
+    rt.node.destroy_client(intruder)
+    rt.spin_until(lambda: "one plant, one commander again" in sim.output())
     # still alive, still exact, still answering resets
     (tick, got, applied), = client.command(1.5)
     assert (tick, got, applied) == (k + 1, physics.cartpole_tick(*state, 1.5, params), 1.5)
