@@ -129,6 +129,7 @@ class DeviceLoop:
     def open(self):
         """Connect and check the rate (RateRefused, LinkError); 0 V is sent meanwhile."""
         self.link.connect()
+        self.safety.connection_opened()
         try:
             self.rate_hz = measure_rate(self.link)
         except LinkError:

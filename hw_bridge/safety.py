@@ -169,6 +169,14 @@ class Safety:
             self._latch(f"link: {reason}")
             self.centre = None
 
+    def connection_opened(self):
+        """A new connection (configure): its encoders may be zeroed anew, so the
+        calibration is void and commands wait for a reset (an e-stop or fault stays)."""
+        with self._lock:
+            self.centre = None
+            if not self._reset_reason:
+                self._reset_reason = "a new connection: call reset to calibrate"
+
     def begin_reset(self):
         """Let a reset procedure drive; returns why it may not (e-stop), or None."""
         with self._lock:

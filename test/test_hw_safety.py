@@ -166,6 +166,15 @@ def test_estop_aborts_a_reset_and_link_loss_voids_the_calibration():
     assert safety.step(at(0.0), 10, 9.0).volts == 5.0          # procedure volts clamped too
 
 
+def test_a_new_connection_voids_the_calibration():
+    safety = calibrated()
+    safety.connection_opened()
+    safety.command(1.0)
+    reason = "a new connection: call reset to calibrate"
+    assert safety.step(at(0.0), 3) == (0.0, State.NEEDS_RESET, reason)
+    assert safety.centre is None
+
+
 def test_non_finite_sample_is_a_fault():
     safety = calibrated()
     assert safety.step((math.nan, 0.0, 0.0, 0.0), 4).state is State.FAULT
