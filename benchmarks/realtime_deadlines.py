@@ -42,10 +42,10 @@ ALGOS = ("trpo", "ppo", "dqn", "ddpg")
 def sim_plant(domain, folder):
     """One ``ros2 run cartpole_sim sim -p mode:=realtime`` on ``domain``; yields its
     namespace and stops it on exit."""
+    from cartpole_sim.ros_common.environment import this_machine_only
     from cartpole_sim.ros_common.launch import ProcessGroup, ros2_command
     log = Path(folder) / "sim.log"
-    with ProcessGroup(dict(os.environ, ROS_DOMAIN_ID=str(domain),
-                           ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1",
+    with ProcessGroup(dict(os.environ, **this_machine_only(domain), PYTHONUNBUFFERED="1",
                            RCUTILS_COLORIZED_OUTPUT="0")) as group, open(log, "wb") as out:
         sim = group.start("sim", ros2_command("cartpole_sim", "sim", "--ros-args", "-p",
                                               "mode:=realtime", "-r", f"__ns:={NAMESPACE}"),
