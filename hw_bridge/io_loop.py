@@ -17,7 +17,7 @@ import traceback
 from typing import Optional, Protocol, Tuple
 
 from cartpole_sim.physics import wrap_angle
-from hw_bridge.link import DEVICE_PERIOD, DeviceLink, LinkError, measure_rate, rate_problem
+from hw_bridge.link import DEVICE_PERIOD, LinkError, measure_rate, rate_problem
 from hw_bridge.reset_procedure import ResetConfig, ResetProcedure
 from hw_bridge.safety import Safety, State
 
@@ -25,6 +25,27 @@ BACKOFF_FIRST = 0.05             # s before the first reconnection attempt
 BACKOFF_MAX = 2.0                # s, the back-off doubles up to this
 STOP_TIMEOUT = 2.0               # s to wait for the thread to end
 RESET_MARGIN = 5.0               # s beyond the longest procedure before giving up on it
+
+
+class Link(Protocol):
+    """The device connection the loop owns (:class:`hw_bridge.link.DeviceLink`)."""
+
+    connected: bool
+
+    def connect(self) -> None:
+        """Open the connection; LinkError when it fails."""
+
+    def read_newest(self) -> Tuple[Tuple[float, float, float, float], int]:
+        """The newest whole sample and how many were consumed; LinkError on silence."""
+
+    def send(self, volts: float) -> None:
+        """One command; LinkError when the connection is gone."""
+
+    def close(self, final_volts: Optional[float] = 0.0) -> None:
+        """Send ``final_volts`` if still possible, then close."""
+
+    def where(self) -> str:
+        """'host:port', for messages."""
 
 
 class StateSink(Protocol):
@@ -106,9 +127,9 @@ class LinkStats:
 
 
 class DeviceLoop:
-    """The I/O thread around one :class:`DeviceLink` (see the module docstring)."""
+    """The I/O thread around one :class:`Link` (see the module docstring)."""
 
-    def __init__(self, link: DeviceLink, safety: Safety, sink: StateSink,
+    def __init__(self, link: Link, safety: Safety, sink: StateSink,
                  reset_config: ResetConfig = ResetConfig()):
         self.link = link
         self.safety = safety

@@ -1,13 +1,19 @@
 """The device protocol's client (hw_bridge.link) against a tiny TCP server in the test:
-whole samples from short reads, the newest of a backlog, 8-byte commands, clear errors."""
+whole samples from short reads, the newest of a backlog, 8-byte commands, clear errors;
+then the I/O loop (hw_bridge.io_loop) over a scripted link in device time."""
+import math
 import socket
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from hw_bridge import link
+from hw_bridge.device_model import DeviceModel, PhysicsSource
+from hw_bridge.io_loop import DeviceLoop
 from hw_bridge.link import DeviceLink, LinkError, pack_sample, rate_problem
+from hw_bridge.safety import Safety
 
 
 class TinyServer:
@@ -138,3 +144,108 @@ def test_rate_problems_name_the_build(rate, words):
         assert problem is None
     else:
         assert words in problem and "the bridge needs the 500 Hz build" in problem
+
+
+# --- the I/O loop over a scripted link (device time, no sockets) --------------------------
+
+class ModelLink:
+    """A Link whose samples come from a DeviceModel, one tick per read."""
+
+    def __init__(self, model):
+        self.model = model
+        self.connected = False
+        self.sent = []
+        self.closed_with = []
+
+    def connect(self):
+        self.connected = True
+
+    def read_newest(self):
+        return self.model.tick(), 1
+
+    def send(self, volts):
+        self.sent.append(volts)
+        self.model.command(volts)
+
+    def close(self, final_volts=0.0):
+        if self.connected:
+            self.closed_with.append(final_volts)
+            self.model.command(final_volts)
+        self.connected = False
+
+    def where(self):
+        return "model"
+
+
+class Sink:
+    """Collects states; raises once at ``fail_at`` (a bug in the publishing code)."""
+
+    def __init__(self, fail_at=None):
+        self.states = []
+        self.reports = []
+        self.fail_at = fail_at
+
+    def publish_state(self, tick, state, volts):
+        if tick == self.fail_at:
+            self.fail_at = None
+            raise RuntimeError("publishing failed")
+        self.states.append((tick, state, volts))
+
+    def report(self, level, text):
+        self.reports.append((level, text))
+
+
+def running_loop(sink, hold_upright=True):
+    """A DeviceLoop running over a ModelLink (cart 0.2 m left of the centre)."""
+    model = DeviceModel(PhysicsSource(np.random.default_rng(0), start_x=-0.2,
+                                      hold_upright=hold_upright))
+    device = ModelLink(model)
+    device.connect()
+    loop = DeviceLoop(device, Safety(), sink)
+    loop.start()
+    return loop, device
+
+
+def test_loop_resets_then_publishes_centred_wrapped_states():
+    sink = Sink()
+    loop, device = running_loop(sink)
+    try:
+        success, message = loop.reset("upright")
+        assert success, message
+        k = int(message.split("tick=")[1])
+        assert message == f"episode=1 tick={k}"
+        first = next(s for s in sink.states if s[0] == k)
+        (x, theta, _, _), volts = first[1], first[2]
+        assert abs(x) <= 0.0075 and volts == 0.0
+        assert abs(abs(theta) - math.pi) <= 0.1 and -math.pi <= theta < math.pi
+        ticks = [s[0] for s in sink.states]
+        assert ticks == list(range(1, len(ticks) + 1))        # one state per sample
+        assert len(device.sent) >= len(ticks)                  # one command per sample
+    finally:
+        loop.stop()
+    assert device.closed_with == [0.0]
+
+
+def test_an_error_in_the_loop_sends_0_V_reconnects_and_refuses_commands():
+    sink = Sink(fail_at=200)
+    loop, device = running_loop(sink, hold_upright=False)
+    try:
+        wait_until(lambda: loop.safety.counters.link_faults == 1 and device.connected
+                   and sink.states and sink.states[-1][0] > 300)
+        assert device.closed_with[0] == 0.0
+        assert [level for level, _ in sink.reports][:1] == ["error"]
+        assert "publishing failed" in sink.reports[0][1]
+        ticks = [s[0] for s in sink.states]
+        assert 200 not in ticks and ticks[199] > 200          # time went on, never back
+        state, reason = loop.safety.status()
+        assert state.value == "fault" and "bridge error RuntimeError" in reason
+    finally:
+        loop.stop()
+    assert device.closed_with[-1] == 0.0
+
+
+def wait_until(predicate, timeout=10.0):
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.005)
