@@ -257,6 +257,10 @@ class BridgeNode(LifecycleNode):
         if loop is None or not self._active:
             response.success, response.message = False, "reset: the bridge is not active"
             return response
+        problem = self._check_sharing()
+        if problem is not None:
+            response.success, response.message = False, f"{contract.REFUSED} {problem}"
+            return response
         start = self.values["initial_state"]
         self.get_logger().info(f"reset to {start}: calibrate (once per connection), "
                                "centre, wait for the start")
@@ -271,16 +275,17 @@ class BridgeNode(LifecycleNode):
 
     # -- diagnostics --------------------------------------------------------------------------
     def _check_sharing(self):
-        """Log an isolation problem (DESIGN §3) when it appears or changes, and when it is
-        gone (the agent refuses a shared plant; the bridge itself obeys on, like the sim)."""
+        """The isolation problem (DESIGN §3) the graph shows, or None; logged when it
+        appears or changes, and when it is gone. Like the sim, a shared bridge refuses
+        resets, so no episode starts on it."""
         problem = contract.sharing_problem(self, self.plant_namespace)
-        if problem == self._sharing:
-            return
-        if problem is None:
-            self.get_logger().info("one plant, one commander again")
-        else:
-            self.get_logger().error(problem)
-        self._sharing = problem
+        if problem != self._sharing:
+            if problem is None:
+                self.get_logger().info("one plant, one commander again")
+            else:
+                self.get_logger().error(problem)
+            self._sharing = problem
+        return problem
 
     def _publish_diagnostics(self):
         self._check_sharing()

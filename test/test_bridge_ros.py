@@ -325,4 +325,10 @@ def test_refusals_at_start_and_a_failed_calibration(ros_launch, ros_node, tmp_pa
     assert not response.success
     assert response.message.startswith("calibration: 0.000 m between the end stops, expected "
                                        "0.814 ± 0.05 m"), response.message
+    # a second commander: logged, and resets are refused (DESIGN §3), like the sim's
+    client.rt.node.create_publisher(Float64, "/cartpole/cmd_voltage", contract.COMMAND_QOS)
+    bridge.wait_for_output("2 commanders publish /cartpole/cmd_voltage")
+    response = client.reset()
+    assert not response.success and response.message.startswith(
+        f"{contract.REFUSED} 2 commanders publish /cartpole/cmd_voltage"), response.message
     assert bridge.stop() == 0
