@@ -260,7 +260,8 @@ class DeviceLoop:
         wish = self._procedure_volts(sample)
         decision = self.safety.step(sample, self.tick, wish)
         self.link.send(decision.volts)
-        procedure = self._request.procedure if self._request is not None else None
+        request = self._request
+        procedure = request.procedure if request is not None else None
         centre = self.safety.centre if procedure is None or procedure.centre is None \
             else procedure.centre
         self._finish_procedure(decision)

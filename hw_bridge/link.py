@@ -23,6 +23,7 @@ COMMAND_SIZE = COMMAND.size           # 8
 
 CONNECT_TIMEOUT = 2.0                 # s for the TCP connect
 SILENCE_TIMEOUT = 0.05                # s without a sample: the link is lost (DESIGN §9)
+FIRST_SAMPLE_TIMEOUT = 1.0            # s a new connection may take to send its first one
 RECEIVE_CHUNK = 256 * SAMPLE_SIZE     # bytes asked of one recv
 
 RATE_HZ = 500.0                       # the server build the bridge needs
@@ -60,10 +61,11 @@ class DeviceLink:
     """One TCP connection to the device's server. Not thread-safe: one I/O thread owns it."""
 
     def __init__(self, host, port=DEFAULT_PORT, connect_timeout=CONNECT_TIMEOUT,
-                 silence_timeout=SILENCE_TIMEOUT):
+                 silence_timeout=SILENCE_TIMEOUT, first_sample_timeout=FIRST_SAMPLE_TIMEOUT):
         self.address = (host, int(port))
         self.connect_timeout = float(connect_timeout)
         self.silence_timeout = float(silence_timeout)
+        self.first_sample_timeout = float(first_sample_timeout)
         self._socket = None
         self._buffer = bytearray()
         self.samples = 0          # samples received on this connection
@@ -116,16 +118,17 @@ class DeviceLink:
     def read_newest(self):
         """Wait for a whole sample, drain what else arrived, return ``(sample, count)``: the
         newest (x_raw, θ_raw, ẋ, θ̇) and how many samples were consumed (count − 1 of them
-        dropped). LinkError when no whole sample came within ``silence_timeout``."""
+        dropped). LinkError when no whole sample came within ``silence_timeout``
+        (``first_sample_timeout`` for the first sample of a connection)."""
         if self._socket is None:
             raise LinkError(f"not connected to {self.where()}")
-        deadline = time.monotonic() + self.silence_timeout
+        silence = self.silence_timeout if self.samples else self.first_sample_timeout
+        deadline = time.monotonic() + silence
         while len(self._buffer) < SAMPLE_SIZE:
             if self._receive(deadline - time.monotonic()) or time.monotonic() < deadline:
                 continue
             if not self._receive(0.0):        # a last look: this process may have slept
-                raise LinkError(f"no sample from {self.where()} for "
-                                f"{self.silence_timeout * 1000:g} ms")
+                raise LinkError(f"no sample from {self.where()} for {silence * 1000:g} ms")
         while self._receive(0.0):
             pass
         count = len(self._buffer) // SAMPLE_SIZE

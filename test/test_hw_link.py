@@ -123,6 +123,12 @@ def test_refused_closed_and_silent_are_clear_errors(server, client):
     with pytest.raises(LinkError, match=rf"connection to 127.0.0.1:{port} refused"):
         DeviceLink("127.0.0.1", port).connect()
     start = time.monotonic()
+    with pytest.raises(LinkError, match=r"no sample from 127.0.0.1:\d+ for 1000 ms"):
+        client.read_newest()                       # a new connection's first sample: 1 s
+    assert time.monotonic() - start >= 1.0
+    server.connected().sendall(pack_sample(0, 0, 0, 0))
+    client.read_newest()
+    start = time.monotonic()
     with pytest.raises(LinkError, match=r"no sample from 127.0.0.1:\d+ for 50 ms"):
         client.read_newest()
     assert time.monotonic() - start >= 0.05
