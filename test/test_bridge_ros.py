@@ -16,7 +16,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64
 from std_srvs.srv import SetBool, Trigger
 
-from cartpole_sim import contract
+from cartpole_sim import contract, sim_vs_real
 from conftest import DEFAULT_TIMEOUT, wait_for
 
 BRIDGE = ("hw_bridge", "bridge")
@@ -34,10 +34,10 @@ def start_device(ros_launch, tmp_path, *flags, label="device"):
     return device, port, log
 
 
-def start_bridge(ros_launch, device_port, label="bridge", **params):
+def start_bridge(ros_launch, device_port, label="bridge", remaps=None, **params):
     """A bridge of the device on ``device_port``; ``params`` add to or override its own."""
     return ros_launch(*BRIDGE, params={"host": "127.0.0.1", "port": device_port} | params,
-                      label=label)
+                      remaps=remaps, label=label)
 
 
 def logged_volts(path):
@@ -296,6 +296,28 @@ def test_link_stall_split_packets_and_sigterm(ros_launch, ros_node, tmp_path):
     last_push = max(i for i, v in enumerate(commands) if v == -1.5)
     assert not any(commands[last_push + 1:])
     assert "Traceback" not in bridge.output()
+
+
+def test_replay_states_are_published_exactly(ros_launch, ros_node, tmp_path):
+    """The replay source (a real rollout, already centred; commands ignored): before any
+    calibration the bridge publishes the recording's states bit for bit, θ wrapped back,
+    drops as gaps in the ticks."""
+    recorded = sim_vs_real.load_recording(sim_vs_real.data_file_location()).states[0]
+    rows = [tuple(float(v) for v in row) for row in recorded]
+    index_of = {}
+    for i, row in enumerate(rows):
+        index_of.setdefault(row, []).append(i)
+    device, port, _ = start_device(ros_launch, tmp_path, "--source", "replay")
+    client = BridgeClient(ros_node, namespace="/cartpole_replay")
+    start_bridge(ros_launch, port, remaps={"__ns": "/cartpole_replay"})
+    client.wait_for_states(1500)
+    offsets = [index_of[state][0] - k for k, state, _ in client.states
+               if len(index_of.get(state, ())) == 1]
+    assert len(offsets) >= 1000 and len(set(offsets)) == 1, \
+        f"states off the recording's timeline: {sorted(set(offsets))[:5]}"
+    offset = offsets[0]
+    for k, state, volts in client.states:
+        assert state == rows[min(k + offset, len(rows) - 1)] and volts == 0.0, k
 
 
 def test_refusals_at_start_and_a_failed_calibration(ros_launch, ros_node, tmp_path):
