@@ -117,7 +117,7 @@ class Safety:
         self.counters = Counters()
         self.centre = None               # x_raw of the track's centre, once calibrated
         self.tick = None                 # the last tick stepped
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()   # reentrant: a signal handler may engage the e-stop
         self._command = None             # (volts, tick received) of the agent's latest
         self._expired = True             # the latest command ran out
         self._estop = False
