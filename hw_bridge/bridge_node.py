@@ -188,6 +188,8 @@ class BridgeNode(LifecycleNode):
     def on_deactivate(self, state):
         self._active = False
         self.safety.drop_command()
+        if self.loop is not None:
+            self.loop.abort_reset("the bridge was deactivated")
         self.get_logger().info("inactive: 0 V, states still published")
         return super().on_deactivate(state)
 

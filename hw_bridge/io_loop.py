@@ -194,6 +194,10 @@ class DeviceLoop:
             self._fail_request("reset: no answer from the I/O thread")
         return request.success, request.message
 
+    def abort_reset(self, reason):
+        """Stop a running reset (its caller gets ``reason``): 0 V from the next sample."""
+        self._fail_request(f"reset aborted: {reason}")
+
     def _fail_request(self, message):
         with self._lock:
             request, self._request = self._request, None

@@ -232,6 +232,25 @@ def test_loop_resets_then_publishes_centred_wrapped_states():
     assert device.closed_with == [0.0]
 
 
+def test_an_aborted_reset_answers_and_sends_0_V():
+    sink = Sink()
+    loop, device = running_loop(sink, hold_upright=False)
+    answers = []
+    caller = threading.Thread(target=lambda: answers.append(loop.reset("hanging")))
+    try:
+        caller.start()
+        wait_until(lambda: sink.states and sink.states[-1][2] == -1.5)   # calibrating
+        loop.abort_reset("the bridge was deactivated")
+        caller.join(10.0)
+        assert answers == [(False, "reset aborted: the bridge was deactivated")]
+        aborted = sink.states[-1][0]
+        wait_until(lambda: sink.states[-1][0] > aborted + 10)
+        assert not any(v for k, _, v in sink.states if k > aborted + 1)
+        assert loop.safety.status()[0].value == "needs reset"
+    finally:
+        loop.stop()
+
+
 def test_an_error_in_the_loop_sends_0_V_reconnects_and_refuses_commands():
     sink = Sink(fail_at=200)
     loop, device = running_loop(sink, hold_upright=False)
