@@ -96,6 +96,9 @@ def sharing_problem(node, namespace):
 
 
 REFUSED = "refused:"     # how a plant's failed reset response starts when it is shared
+# A realtime plant's reset may take long (the bridge calibrates, centres and waits for the
+# start: its longest reset fits in this); the agent waits this long for the answer.
+REALTIME_RESET_SEC = 120.0
 
 
 def reset_tick(response_message):

@@ -15,6 +15,10 @@ physics ticks (100 Hz) and its voltage is held for those ticks, clipped to ±5 V
   acceleration law for slowly varying E), plus centring −k_x x, capped at the top speed and
   by a braking margin before a soft track limit. A one-period velocity servo turns it into
   volts through the cart row of the equations of motion.
+* **Filtered velocities** (the real robot's, DESIGN §9: 50/(s+50)): with
+  ``velocity_filter`` = ω_c the controller undoes the first-order lag before using them,
+  v = v_f + v̇_f / ω_c (:func:`unfiltered_velocity`); without it, the lag (20 ms) makes the
+  one-period servo overshoot and the swing-up never catches.
 """
 import math
 
@@ -28,6 +32,15 @@ CONTROL_PERIOD = CONTROL_TICKS * physics.DT      # 0.01 s
 # 1 rad/s, and the 5 V voltage limit.
 STATE_WEIGHTS = (1 / 0.1 ** 2, 1 / 0.05 ** 2, 1 / 0.5 ** 2, 1 / 1.0 ** 2)
 VOLTAGE_WEIGHT = 1 / tasks.MAX_VOLTAGE ** 2
+
+
+def unfiltered_velocity(filtered, previous, corner, period=CONTROL_PERIOD):
+    """The velocity before a first-order low-pass ω_c/(s+ω_c): v = v_f + v̇_f / ω_c, the
+    filter's inverse, with v̇_f from two readings ``period`` apart (``previous`` None: the
+    reading as it is)."""
+    if previous is None:
+        return filtered
+    return filtered + (filtered - previous) / (period * corner)
 
 
 def hold_discretisation(A, B, ticks=CONTROL_TICKS, dt=physics.DT):
@@ -90,7 +103,7 @@ class SwingUpBalanceController:
     def __init__(self, params=None, max_voltage=tasks.MAX_VOLTAGE,
                  state_weights=STATE_WEIGHTS, voltage_weight=VOLTAGE_WEIGHT,
                  pump_gain=7.0, centring_gain=3.0, soft_cart_limit=0.22, braking_time=0.12,
-                 catch_angle=0.5, release_angle=0.9):
+                 catch_angle=0.5, release_angle=0.9, velocity_filter=None):
         self.params = params or physics.cartpole_params()
         self.max_voltage = float(max_voltage)
         self.Phi, self.Gamma = hold_discretisation(*physics.upright_linearisation(self.params))
@@ -107,11 +120,15 @@ class SwingUpBalanceController:
         self.pole_inertia = p.J_p + p.m_p * p.l_p ** 2   # about the pivot
         self.gravity_torque = p.m_p * p.l_p * p.g
         self.upright_energy = 2.0 * self.gravity_torque
+        self.velocity_filter = velocity_filter  # rad/s of the sensor's filter, or None
         self.balancing = False
+        self._last_velocities = None
 
     def reset(self):
-        """Forget the mode: the next call decides afresh between swing-up and balance."""
+        """Forget the mode and the last reading: the next call decides afresh between
+        swing-up and balance."""
         self.balancing = False
+        self._last_velocities = None
 
     def pole_energy(self, theta, theta_dot):
         """E = ½ (J_p + m_p l_p²) θ̇² + m_p l_p g (1 − cos θ): 0 hanging at rest, E_up upright."""
@@ -146,6 +163,12 @@ class SwingUpBalanceController:
     def voltage(self, state):
         """The voltage for ``state`` = (x, θ, ẋ, θ̇), clipped to ±``max_voltage``."""
         state = tuple(float(v) for v in state)
+        if self.velocity_filter:
+            velocities = state[2:]
+            previous = self._last_velocities or (None, None)
+            self._last_velocities = velocities
+            state = state[:2] + tuple(unfiltered_velocity(v, p, self.velocity_filter)
+                                      for v, p in zip(velocities, previous))
         distance = abs(physics.wrap_angle(state[1] - math.pi))
         if distance < self.catch_angle:
             self.balancing = True

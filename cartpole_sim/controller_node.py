@@ -6,7 +6,9 @@ episode's line adds the deadline misses, docs/realtime.md).
 Parameters: ``task`` (default ``CartpoleSwingShort-v0``), ``episodes`` (1), ``namespace``
 (the plant's, ``/cartpole``), ``seed`` (the plant is reseeded with it), ``model`` (the
 physics the controller's LQR is designed for), ``timeout`` (s), ``progress_period``
-(seconds of plant time between progress lines).
+(seconds of plant time between progress lines), ``velocity_filter`` (rad/s of the plant's
+velocity filter, which the controller undoes; 0: exact velocities, the sim's; 50 for the
+real robot, whose server filters them with 50/(s+50)).
 """
 import math
 
@@ -25,6 +27,7 @@ PARAMETERS = (
     ParamSpec("model", "quanser_v19", str, choices=physics.MODELS),
     ParamSpec("timeout", 10.0, float, minimum=0.0, exclusive_minimum=True),
     ParamSpec("progress_period", 2.0, float, minimum=0.0, exclusive_minimum=True),
+    ParamSpec("velocity_filter", 0.0, float, minimum=0.0, maximum=1e4),
 )
 
 
@@ -32,7 +35,8 @@ def control(node, executor):
     params = declare_parameters(node, PARAMETERS)
     env = make_task_env(params["task"], parse_plants(params["namespace"]), "ros",
                         params["seed"], node, executor, timeout=params["timeout"])
-    controller = SwingUpBalanceController(physics.cartpole_params(params["model"]))
+    controller = SwingUpBalanceController(physics.cartpole_params(params["model"]),
+                                          velocity_filter=params["velocity_filter"] or None)
     progress_ticks = max(1, round(params["progress_period"] / physics.DT))
     print(f"controller: {params['task']} on {params['namespace']} ({env.plant.mode}), "
           f"{params['episodes']} episode(s)", flush=True)

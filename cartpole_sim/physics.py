@@ -21,6 +21,7 @@ POLES = ("short", "long")
 STARTS = ("upright", "hanging")
 TRACK_HALF_WIDTH = 0.407  # m, the physical end stops
 SAFE_X_LIMIT = 0.307      # m, |x| beyond this ends an episode (V19)
+VELOCITY_FILTER = 50.0    # rad/s: the real server's velocities pass 50/(s+50) (DESIGN §9)
 V19_MAX_VOLTAGE = 24.0    # V, the amplifier's range; tasks clip to ±5 V (thesis §5.2)
 STATE_NAMES = ("x", "theta", "x_dot", "theta_dot")
 TWO_PI = 2.0 * math.pi

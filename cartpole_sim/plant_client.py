@@ -84,14 +84,17 @@ class RemotePlants:
         self._commands = 0
 
     # -- connection -----------------------------------------------------------------------
-    def _spin_until(self, done, what):
+    def _spin_until(self, done, what, timeout=None):
         """Spin until ``done()``; PlantTimeoutError naming ``what`` (a string, or a
-        callable giving one at that moment) after ``timeout`` seconds."""
+        callable giving one at that moment) after ``timeout`` seconds (default: the
+        plants' ``timeout``)."""
+        timeout = self.timeout if timeout is None else timeout
+
         def timed_out():
             return PlantTimeoutError(
-                f"{what() if callable(what) else what}: no answer within {self.timeout:g} s "
+                f"{what() if callable(what) else what}: no answer within {timeout:g} s "
                 "(is the sim or bridge running, in this ROS_DOMAIN_ID?)")
-        spin_until(self.executor, done, self.timeout, timed_out)
+        spin_until(self.executor, done, timeout, timed_out)
 
     def _silent(self, indices, expected):
         """'plant /a, /b' of the plants in ``indices`` whose inbox holds < ``expected``."""
@@ -258,6 +261,8 @@ class RemotePlants:
         (``contract.REFUSED``) while this node sees it alone is asked again for up to
         SHARING_SETTLE_SEC: its view of a killed process's endpoints may lag ours."""
         deadline = time.monotonic() + SHARING_SETTLE_SEC
+        answer_within = (max(self.timeout, contract.REALTIME_RESET_SEC)
+                         if self.mode == "realtime" else self.timeout)
         responses, asking = {}, list(indices)
         while asking:
             self._check_alone(asking)
@@ -265,7 +270,7 @@ class RemotePlants:
             self._spin_until(lambda: all(f.done() for f in futures.values()),
                              lambda: "plants " + ", ".join(self.namespaces[i] for i, f in
                                                            futures.items() if not f.done())
-                             + " (reset)")
+                             + " (reset)", answer_within)
             asking = []
             for i, future in futures.items():
                 response = future.result()

@@ -29,7 +29,7 @@ from cartpole_sim.ros_common.params import (ParameterError, ParamSpec, StartupEr
                                             add_parameter_validation, declare_parameters,
                                             parameter_help, parameter_overrides)
 from cartpole_sim.ros_common.process import run_node
-from hw_bridge.io_loop import DeviceLoop
+from hw_bridge.io_loop import DeviceLoop, longest_reset
 from hw_bridge.link import DEFAULT_PORT, DeviceLink, LinkError
 from hw_bridge.reset_procedure import ResetConfig
 from hw_bridge.safety import (DEFAULT_CMD_TIMEOUT, DEFAULT_MAX_VOLTAGE, VOLTAGE_CEILING,
@@ -43,6 +43,9 @@ LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                      reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 DEFAULT_HOST = "192.172.162.1"      # the control PC, as quanser_robots registers it
+# The longest reset (io_loop.longest_reset) must fit in the agent's wait for its answer.
+MAX_START_TIMEOUT = (contract.REALTIME_RESET_SEC - longest_reset(ResetConfig(start_timeout=0.0))
+                     - 5.0)
 LEVELS = {State.OK: DiagnosticStatus.OK, State.SOFT_LIMITED: DiagnosticStatus.WARN,
           State.RESETTING: DiagnosticStatus.OK, State.NEEDS_RESET: DiagnosticStatus.WARN,
           State.FAULT: DiagnosticStatus.ERROR, State.ESTOPPED: DiagnosticStatus.ERROR}
@@ -63,7 +66,7 @@ PARAMETERS = (
               exclusive_minimum=True, maximum=1.0, read_only=True,
               description="s without a command before 0 V"),
     ParamSpec("start_timeout", ResetConfig.start_timeout, float, minimum=0.0,
-              exclusive_minimum=True, read_only=True,
+              exclusive_minimum=True, maximum=MAX_START_TIMEOUT, read_only=True,
               description="s a reset waits for the start initial_state asks for"),
     ParamSpec("autostart", True, bool, read_only=True,
               description="configure and activate at start (false: wait for lifecycle calls)"),

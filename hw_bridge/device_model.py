@@ -20,7 +20,7 @@ import numpy as np
 from cartpole_sim import physics, sim_vs_real
 
 DAC_LIMIT = 10.0                    # V, the server clips what it receives (DESIGN §9)
-FILTER_BANDWIDTH = 50.0             # rad/s, the server's velocity filter 50/(s+50)
+FILTER_BANDWIDTH = physics.VELOCITY_FILTER   # rad/s, the server's velocity filter
 HOLD_DELAY_TICKS = round(0.5 / physics.DT)   # 0.5 s of exactly 0 V before the pole is held
 TICKS_PER_SECOND = round(1.0 / physics.DT)   # 500: the model's (and the recording's) rate
 

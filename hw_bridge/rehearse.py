@@ -25,7 +25,7 @@ import sys
 import threading
 import time
 
-from cartpole_sim import tasks
+from cartpole_sim import physics, tasks
 from cartpole_sim.ros_common.domains import isolate as isolate_domain
 from cartpole_sim.ros_common.launch import (ProcessGroup, UsageError, boolean_parameter,
                                             parse_launch_parameters, ros2_command)
@@ -104,7 +104,8 @@ def plan(values, port):
     else:
         processes["driver"] = ros2_command(
             "cartpole_sim", "controller", "--ros-args", "-p", f"task:={task}", *episodes,
-            "-p", f"namespace:={NAMESPACE}")
+            "-p", f"namespace:={NAMESPACE}",
+            "-p", f"velocity_filter:={physics.VELOCITY_FILTER}")
     return task, boolean_parameter(own, "isolate"), processes
 
 

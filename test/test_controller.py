@@ -108,3 +108,35 @@ def test_stabilisation_holds_for_the_whole_horizon(model, seed):
 def test_run_episode_rejects_the_pendulum():
     with pytest.raises(ValueError, match="not a cart-pole task"):
         controller.run_episode("Pendulum-v0", 0)
+
+
+def test_unfiltered_velocity_inverts_the_first_order_filter():
+    # a ramp v = a t through ω/(s + ω) settles to v_f = a (t − 1/ω): v_f + v̇_f/ω = a t
+    a, corner, period = 3.0, physics.VELOCITY_FILTER, controller.CONTROL_PERIOD
+    for t in (0.5, 1.0, 2.0):
+        filtered, before = a * (t - 1 / corner), a * (t - period - 1 / corner)
+        assert controller.unfiltered_velocity(filtered, before, corner) == pytest.approx(a * t)
+    assert controller.unfiltered_velocity(1.25, None, corner) == 1.25
+
+
+def test_swings_up_and_balances_on_filtered_velocities_only_when_it_undoes_the_filter():
+    """The real robot's velocities pass 50/(s+50) (per tick, of the unwrapped positions);
+    the controller catches the pole only with ``velocity_filter``."""
+    decay = math.exp(-physics.VELOCITY_FILTER * physics.DT)
+    results = {}
+    for velocity_filter in (None, physics.VELOCITY_FILTER):
+        cart = physics.Cartpole(state=(0.0, 0.05, 0.0, 0.0))
+        ctrl = controller.SwingUpBalanceController(velocity_filter=velocity_filter)
+        positions, velocities, upright = (0.0, 0.05), [0.0, 0.0], 0
+        for _ in range(1500):
+            x, theta, _, _ = cart.state
+            volts = ctrl.voltage((x, theta, *velocities))
+            for _ in range(controller.CONTROL_TICKS):
+                state = cart.tick(volts)
+                velocities = [decay * v + (1 - decay) * physics.wrap_angle(q - p) / physics.DT
+                              for v, q, p in zip(velocities, state[:2], positions)]
+                positions = state[:2]
+            upright += tasks.distance_from_upright(cart.state[1]) < 0.25
+        results[velocity_filter] = upright
+    assert results[None] == 0                          # never caught
+    assert results[physics.VELOCITY_FILTER] > 1200     # caught within 3 s, held since
