@@ -155,10 +155,12 @@ def test_rate_problems_name_the_build(rate, words):
 # --- the I/O loop over a scripted link (device time, no sockets) --------------------------
 
 class ModelLink:
-    """A Link whose samples come from a DeviceModel, one tick per read."""
+    """A Link whose samples come from a DeviceModel, one tick per read (at most one per
+    ``pace`` seconds of wall time: 0, as fast as the loop reads)."""
 
-    def __init__(self, model):
+    def __init__(self, model, pace=0.0):
         self.model = model
+        self.pace = pace
         self.connected = False
         self.sent = []
         self.closed_with = []
@@ -167,6 +169,8 @@ class ModelLink:
         self.connected = True
 
     def read_newest(self):
+        if self.pace:
+            time.sleep(self.pace)
         return self.model.tick(), 1
 
     def send(self, volts):
@@ -201,11 +205,11 @@ class Sink:
         self.reports.append((level, text))
 
 
-def running_loop(sink, hold_upright=True):
+def running_loop(sink, hold_upright=True, pace=0.0):
     """A DeviceLoop running over a ModelLink (cart 0.2 m left of the centre)."""
     model = DeviceModel(PhysicsSource(np.random.default_rng(0), start_x=-0.2,
                                       hold_upright=hold_upright))
-    device = ModelLink(model)
+    device = ModelLink(model, pace)
     device.connect()
     loop = DeviceLoop(device, Safety(), sink)
     loop.start()
@@ -234,7 +238,8 @@ def test_loop_resets_then_publishes_centred_wrapped_states():
 
 def test_an_aborted_reset_answers_and_sends_0_V():
     sink = Sink()
-    loop, device = running_loop(sink, hold_upright=False)
+    # paced (1 ms a tick), so the 2 s push at -1.5 V lasts a second of wall time at least
+    loop, device = running_loop(sink, hold_upright=False, pace=0.001)
     answers = []
     caller = threading.Thread(target=lambda: answers.append(loop.reset("hanging")))
     try:
