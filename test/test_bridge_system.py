@@ -1,0 +1,66 @@
+"""Through the bridge, end to end (issue 12): ``rehearse`` (fake device, bridge, recorder,
+driver in their own processes, over real TCP and DDS) with the classical controller and
+with a trained TRPO policy, and ``train`` for 2 epochs on a bridge."""
+import json
+import re
+from pathlib import Path
+
+from cartpole_sim import controller
+from rl_agent.recording.reader import BagReader
+
+REHEARSE_TIMEOUT = 300.0      # a calibration, a 20 s episode, on 2 shared cores
+STABILISATION_POLICY = Path(__file__).parent / "data" / "trpo-CartpoleStabShort-v0"
+SWING_UP = "CartpoleSwingShort-v0"
+
+
+def lockstep_return(task, seeds=(0, 1, 2)):
+    """The classical controller's mean return on ``task`` in the in-process sim."""
+    return sum(controller.run_episode(task, seed)["return"] for seed in seeds) / len(seeds)
+
+
+def test_a_rehearsal_of_the_controller_swings_up_like_in_the_sim(ros_launch, tmp_path):
+    swing = ros_launch("hw_bridge", "rehearse", params={"out": tmp_path}, label="rehearse")
+    assert swing.wait(REHEARSE_TIMEOUT) == 0, swing.output()[-3000:]
+    got = float(re.search(r"episode 1: return ([\d.]+)", swing.stdout()).group(1))
+    expected = lockstep_return(SWING_UP)
+    assert abs(got - expected) <= 0.05 * expected, (got, expected)
+    safety = re.search(r"rehearse: safety: (.*)", swing.stdout()).group(1)
+    for figure in ("faults 0", "estops 0", "resets 1", "failed_resets 0", "calibrated True"):
+        assert figure in safety, safety
+    bag = tmp_path / "rehearsal.mcap"
+    assert f"rehearse: recorded {bag}" in swing.stdout()
+    with BagReader(bag) as reader:
+        counts = {name: topic.message_count for name, topic in reader.topics.items()}
+    assert counts["/cartpole/joint_states"] > 10_000       # every device sample, 500 Hz
+    assert counts["/cartpole/cmd_voltage"] >= 2000          # every answer of the episode
+    assert counts["/diagnostics"] >= 10
+    assert "Traceback" not in swing.output()
+
+
+def test_a_trained_policy_holds_the_pole_and_train_runs_through_the_bridge(ros_launch,
+                                                                           tmp_path):
+    device = ros_launch("hw_bridge", "fake_device", "--port", "0", "--hold-upright",
+                        label="device")
+    port = device.wait_for_output(r"listening on 127\.0\.0\.1:(\d+)").group(1)
+    bridge = ros_launch("hw_bridge", "bridge", remaps={"__ns": "/cartpole_0"},
+                        params={"host": "127.0.0.1", "port": port}, label="bridge")
+    bridge.wait_for_output(r"ready:")
+    # the policy (1.000 of max in the sim) holds the pole the fake's person lets go of
+    run = ros_launch("rl_agent", "run", label="run", params={
+        "checkpoint": STABILISATION_POLICY, "plants": "[/cartpole_0]"})
+    assert run.wait(REHEARSE_TIMEOUT) == 0, run.output()[-3000:]
+    fraction = float(re.search(r"run: mean return [\d.]+ \(([\d.]+) of max\)",
+                               run.stdout()).group(1))
+    assert fraction >= 0.9, run.stdout()[-2000:]
+    # and train learns on it: 2 epochs of 2 episodes, each reset by the bridge
+    out = tmp_path / "run"
+    train = ros_launch("rl_agent", "train", label="train", params={
+        "algo": "ppo", "task": "CartpoleStabShort-v0", "epochs": 2, "seed": 1,
+        "plants": "[/cartpole_0]", "out": out, "episodes_per_update": 2,
+        "train_v_iters": 5})
+    assert train.wait(REHEARSE_TIMEOUT) == 0, train.output()[-3000:]
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [row["epoch"] for row in rows] == [1, 2] and "1 realtime plant(s)" in train.stdout()
+    assert all(row["episodes"] == 2 and row["samples"] > 0 for row in rows)
+    assert bridge.output().count("reset: episode=") == 5     # the run's and one per episode
+    assert "Traceback" not in run.output() + train.output() + bridge.output()
