@@ -8,11 +8,11 @@ answered, an answer sent after the plant's next decision state has arrived is a 
 miss (docs/realtime.md). Episodes are reset when they end until ``--ticks`` plant ticks
 are scored. Each condition (``--load``: that many busy-looping processes beside it, e.g.
 both cores loaded) runs every algorithm on the same plant. Prints a table and writes
-benchmarks/results/realtime_deadlines.json.
+benchmarks/results/realtime_deadlines.json (``_bridge.json`` for the bridge).
 
 Plant kinds (``--plant``) are the entries of :data:`PLANTS`: ``sim`` is the simulator in
-``mode:=realtime``; the hardware bridge in front of its fake device is to be added there
-as ``bridge`` (a context manager that starts it and yields its namespace).
+``mode:=realtime``; ``bridge`` the hardware bridge in front of its physics-backed fake
+device.
 
     .venv/bin/python benchmarks/realtime_deadlines.py [--plant sim] [--ticks 10000] \\
         [--load 0 2] [--algos trpo ppo dqn ddpg]
@@ -44,22 +44,20 @@ def sim_plant(domain, folder):
     namespace and stops it on exit."""
     from cartpole_sim.ros_common.environment import this_machine_only
     from cartpole_sim.ros_common.launch import ProcessGroup, ros2_command
-    log = Path(folder) / "sim.log"
     with ProcessGroup(dict(os.environ, **this_machine_only(domain), PYTHONUNBUFFERED="1",
-                           RCUTILS_COLORIZED_OUTPUT="0")) as group, open(log, "wb") as out:
-        sim = group.start("sim", ros2_command("cartpole_sim", "sim", "--ros-args", "-p",
-                                              "mode:=realtime", "-r", f"__ns:={NAMESPACE}"),
-                          stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-        deadline = time.monotonic() + common.SIM_READY_TIMEOUT
-        while "ready:" not in log.read_text(errors="replace"):
-            if sim.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"sim did not start ({log}):\n"
-                                   + log.read_text(errors="replace")[-2000:])
-            time.sleep(0.05)
+                           RCUTILS_COLORIZED_OUTPUT="0")) as group:
+        common.start_and_wait(group, "sim", ros2_command(
+            "cartpole_sim", "sim", "--ros-args", "-p", "mode:=realtime", "-r",
+            f"__ns:={NAMESPACE}"), Path(folder) / "sim.log", r"ready:")
         yield NAMESPACE
 
 
-PLANTS = {"sim": sim_plant}      # the bridge goes here, as "bridge"
+def bridge_plant(domain, folder):
+    """The bridge in front of the physics-backed fake device (its first reset calibrates)."""
+    return common.bridge_plant(domain, folder, NAMESPACE)
+
+
+PLANTS = {"sim": sim_plant, "bridge": bridge_plant}
 
 
 @contextlib.contextmanager
@@ -138,7 +136,7 @@ def main(argv=None):
         [[r["plant"], r["load_processes"], r["algo"], f"{r['misses_per_10k_ticks']:.1f}",
           r["deadline_misses"], r["answers"], r["state_gaps"], f"{r['policy_ms_p50']:.2f}",
           f"{r['policy_ms_p99']:.2f}", f"{r['plant_time_per_wall']:.3f}"] for r in results])
-    common.write_results("realtime_deadlines", {
+    common.write_results("realtime_deadlines" + ("" if args.plant == "sim" else f"_{args.plant}"), {
         "what": f"deadline misses of each algorithm's fresh deterministic policy on {TASK} "
                 "through one plant in realtime mode (500 Hz, an answer every 5 ticks, due "
                 "within 10 ms), driven by plant_client in this process",

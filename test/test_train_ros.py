@@ -3,6 +3,7 @@ started through ``ros2 run``; ros and local transports agree; failures are clear
 a killed run resumes."""
 import fcntl
 import json
+import math
 import os
 import re
 import signal
@@ -259,3 +260,59 @@ def test_a_second_commander_stops_the_run(ros_launch, ros_node, tmp_path):
     # the plant says so too (the train's publisher is gone: a second intruder makes two)
     ros_node("intruder2").node.create_publisher(Float64, "/cartpole_0/cmd_voltage", 10)
     sim.wait_for_output(r"2 commanders publish /cartpole_0/cmd_voltage")
+
+
+class NaNPlant:
+    """A lockstep plant in this process (``hold_steps`` states per command) whose
+    ``bad_after``-th command gives NaN states."""
+
+    def __init__(self, ros_node, namespace, bad_after):
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64
+        from std_srvs.srv import Trigger
+
+        from cartpole_sim import contract
+        self.rt = ros_node("sim", namespace)
+        node = self.rt.node
+        for name, value in (("mode", "lockstep"), ("initial_state", "hanging"),
+                            ("hold_steps", 1), ("seed", 0)):
+            node.declare_parameter(name, value)
+        self.publisher = node.create_publisher(JointState, f"{namespace}/joint_states",
+                                               contract.STATE_QOS)
+        node.create_subscription(Float64, f"{namespace}/cmd_voltage", self._on_command,
+                                 contract.COMMAND_QOS)
+        node.create_service(Trigger, f"{namespace}/reset", self._on_reset)
+        self.message, self.tick, self.commands, self.bad_after = JointState(), 0, 0, bad_after
+        self.message.name = ["cart", "pole"]
+        self.stamp = contract.stamp_from_tick
+
+    def _publish(self, x):
+        self.tick += 1
+        self.message.header.stamp.sec, self.message.header.stamp.nanosec = self.stamp(self.tick)
+        self.message.position, self.message.velocity = [x, 0.01], [0.0, 0.0]
+        self.message.effort = [0.0, 0.0]
+        self.publisher.publish(self.message)
+
+    def _on_reset(self, request, response):
+        response.success, response.message = True, f"episode=1 tick={self.tick + 1}"
+        self._publish(0.0)
+        return response
+
+    def _on_command(self, message):
+        self.commands += 1
+        for _ in range(self.rt.node.get_parameter("hold_steps").value):
+            self._publish(math.nan if self.commands == self.bad_after else 0.0)
+
+
+def test_a_non_finite_state_from_a_plant_stops_the_run_naming_it(
+        ros_launch, ros_node, tmp_path):
+    plant = NaNPlant(ros_node, "/nan_plant", bad_after=7)
+    train = _train(ros_launch, tmp_path / "r", plants="[/nan_plant]", epochs=3)
+    plant.rt.spin_until(lambda: not train.alive, timeout=TRAIN_TIMEOUT)
+    assert train.returncode == 1, train.output()
+    assert re.fullmatch(r"train: error: plant /nan_plant sent a non-finite state "
+                        r"\[ *nan +0\.01 +0\. +0\. *\]", train.stderr().strip().splitlines()[-1])
+    # (its episodes end at once: a hanging pole has fallen) epoch 1 took commands 1-4, the
+    # NaN came in epoch 2, which is neither learnt nor written
+    assert [row["epoch"] for row in _metrics(tmp_path / "r")] == [1]
+    assert plant.commands == 7            # nothing was commanded after the NaN
