@@ -33,7 +33,9 @@ RESET_TIMEOUT = 120.0
 
 def serve(log_path):
     """The fake device (physics) on a free port, noting send and receive times."""
+    import gc
     import signal
+    gc.freeze()       # what this process imported (torch) is never scanned: no 50 ms pauses
 
     from hw_bridge import fake_device
     from hw_bridge.device_model import DeviceModel, PhysicsSource
@@ -77,8 +79,12 @@ def drive(node, executor, seconds):
         (time.monotonic(), m.velocity[0], m.velocity[1])), contract.STATE_QOS)
     publisher = node.create_publisher(Float64, f"{NAMESPACE}/cmd_voltage", contract.COMMAND_QOS)
     reset = node.create_client(Trigger, f"{NAMESPACE}/reset")
-    future = reset.call_async(Trigger.Request())
     deadline = time.monotonic() + RESET_TIMEOUT
+    while not (reset.service_is_ready() and publisher.get_subscription_count()):
+        if time.monotonic() > deadline:
+            raise RuntimeError("the bridge's reset service did not appear")
+        executor.spin_once(timeout_sec=0.05)
+    future = reset.call_async(Trigger.Request())
     while not future.done():
         if time.monotonic() > deadline:
             raise RuntimeError("the bridge did not answer its reset")
