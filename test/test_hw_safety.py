@@ -226,37 +226,33 @@ def test_frozen_encoder_fails_the_travel_check():
     assert len(samples) == pytest.approx(2 * 1000, abs=5)     # 2 s each side
 
 
+class FrozenDevice:
+    """A device whose sample never changes, whatever it is told."""
+
+    def __init__(self, sample):
+        self.sample = sample
+
+    def command(self, volts):
+        pass
+
+    def tick(self):
+        pass
+
+
 def test_a_cart_that_never_stops_times_out():
-    class Sliding:
-        sample = (0.0, 0.0, 0.2, 0.0)
-
-        def command(self, volts):
-            pass
-
-        def tick(self):
-            pass
-
-    procedure, samples = run_reset(Sliding(), "hanging")
+    sliding = FrozenDevice((0.0, 0.0, 0.2, 0.0))
+    procedure, samples = run_reset(sliding, "hanging")
     assert procedure.failure.startswith("calibration: the cart did not stop at the left end "
                                         "stop within 10 s (|ẋ| = 0.2 m/s")
     assert len(samples) == 5002                   # fails at the first tick past 10 s
 
 
 def test_centring_and_start_failures_say_what_failed():
-    class Stuck:
-        sample = (0.05, 0.0, 0.0, 0.0)
-
-        def command(self, volts):
-            pass
-
-        def tick(self):
-            pass
-
     config = ResetConfig(centre_timeout=1.0, start_timeout=0.5)
-    procedure, _ = run_reset(Stuck(), "hanging", centre=0.0, config=config)
+    off_centre, centred = FrozenDevice((0.05, 0.0, 0.0, 0.0)), FrozenDevice((0.0,) * 4)
+    procedure, _ = run_reset(off_centre, "hanging", centre=0.0, config=config)
     assert procedure.failure.startswith("centring: the cart is +0.0500 m from the centre")
-    Stuck.sample = (0.0, 0.0, 0.0, 0.0)
-    procedure, _ = run_reset(Stuck(), "upright", centre=0.0, config=config)
+    procedure, _ = run_reset(centred, "upright", centre=0.0, config=config)
     assert procedure.failure.startswith("start: waited 0.5 s for the pole held upright and "
                                         "still (within 0.1 rad of ±π")
     assert procedure.failure.endswith("last θ = +0.000 rad, θ̇ = +0.000 rad/s")
