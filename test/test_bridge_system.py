@@ -5,7 +5,11 @@ import json
 import re
 from pathlib import Path
 
+import pytest
+
 from cartpole_sim import controller
+from cartpole_sim.ros_common.launch import UsageError
+from hw_bridge import rehearse
 from rl_agent.recording.reader import BagReader
 
 REHEARSE_TIMEOUT = 300.0      # a calibration, a 20 s episode, on 2 shared cores
@@ -64,3 +68,22 @@ def test_a_trained_policy_holds_the_pole_and_train_runs_through_the_bridge(ros_l
     assert all(row["episodes"] == 2 and row["samples"] > 0 for row in rows)
     assert bridge.output().count("reset: episode=") == 5     # the run's and one per episode
     assert "Traceback" not in run.output() + train.output() + bridge.output()
+
+
+def test_rehearse_plans_its_processes_and_refuses_bad_parameters():
+    task, isolate, processes = rehearse.plan({"checkpoint": str(STABILISATION_POLICY)}, 1234)
+    assert (task, isolate) == ("CartpoleStabShort-v0", True)      # from the run's run.json
+    assert list(processes) == ["device", "bridge", "record", "driver"]
+    assert "--hold-upright" in processes["device"] and "--port" in processes["device"]
+    assert "port:=1234" in processes["bridge"]
+    task, _, processes = rehearse.plan({"record": "false"}, 1234)
+    assert task == SWING_UP and "--hold-upright" not in processes["device"]
+    assert "record" not in processes and "velocity_filter:=50.0" in processes["driver"]
+    for values, message in (({"bogus": "1"}, "unknown parameter 'bogus'"),
+                            ({"task": "Pendulum-v0"}, "invalid value 'Pendulum-v0'"),
+                            ({"episodes": "0"}, "for parameter 'episodes'"),
+                            ({"hold_upright": "maybe"}, "for parameter 'hold_upright'"),
+                            ({"device_args": "'unclosed"}, "parameter 'device_args'"),
+                            ({"checkpoint": "/nope"}, "no run directory or checkpoint")):
+        with pytest.raises(UsageError, match=message):
+            rehearse.plan(values, 1234)
