@@ -39,6 +39,7 @@ ESTOP_TOPIC = "estop_state"
 ESTOP_SERVICE = "estop"
 DIAGNOSTICS_TOPIC = "/diagnostics"
 DIAGNOSTICS_PERIOD_SEC = 1.0
+GIL_SWITCH_INTERVAL_SEC = 0.0002
 LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                      reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -326,6 +327,9 @@ parameters:
 
 
 def main(args=None):
+    # The I/O thread must get the interpreter within a fraction of the 2 ms period when a
+    # ROS callback thread holds it (Python's default switch interval is 5 ms).
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_SEC)
     return run_node(BridgeNode, program="bridge", args=args, usage=USAGE,
                     executor_kind="threads")
 
