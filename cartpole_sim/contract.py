@@ -95,6 +95,28 @@ def sharing_problem(node, namespace):
     return None
 
 
+class SharingWatch:
+    """A plant's side of DESIGN §3's isolation: :meth:`check` gives the problem
+    :func:`sharing_problem` finds now, or None, and logs it when it appears or changes,
+    and when it is gone. While there is one, the plant refuses resets (no episode starts
+    on a shared plant); the agent stops the run."""
+
+    def __init__(self, node, namespace):
+        self.node, self.namespace = node, namespace
+        self.problem = None                 # the last one logged
+
+    def check(self):
+        problem = sharing_problem(self.node, self.namespace)
+        if problem != self.problem:
+            if problem is None:
+                self.node.get_logger().info("one plant, one commander again")
+            else:
+                self.node.get_logger().error(f"{problem} (a process killed moments ago stays "
+                                             "in the ROS graph until its DDS lease ends)")
+            self.problem = problem
+        return problem
+
+
 REFUSED = "refused:"     # how a plant's failed reset response starts when it is shared
 # A realtime plant's reset may take long (the bridge calibrates, centres and waits for the
 # start: its longest reset fits in this); the agent waits this long for the answer.

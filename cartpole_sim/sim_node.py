@@ -99,7 +99,7 @@ class SimNode(Node):
             # (EventsExecutor supports no guard conditions.)
             self._first_state_timer = self.create_timer(0.0, self._flush_first_states)
             self._first_state_timer.cancel()
-            self._sharing = None              # the last isolation problem logged
+            self._sharing = contract.SharingWatch(self, self.plant_namespace)
             self.create_timer(GRAPH_CHECK_PERIOD_SEC, self._check_graph)
             if self.mode == "realtime":
                 self._wall_start = time.monotonic()
@@ -181,8 +181,7 @@ class SimNode(Node):
 
     # -- reset ------------------------------------------------------------------------------
     def _on_reset(self, request, response):
-        problem = contract.sharing_problem(self, self.plant_namespace)
-        self._log_sharing(problem)
+        problem = self._sharing.check()
         if problem is not None:             # DESIGN §3: one commander, refused loudly
             response.success = False
             response.message = f"{contract.REFUSED} {problem}"
@@ -217,22 +216,10 @@ class SimNode(Node):
         self.get_logger().info("parameters set: " + ", ".join(
             f"{name}={value}" for name, value in changes.items()))
 
-    def _log_sharing(self, problem):
-        """Log an isolation problem (DESIGN §3) when it appears or changes, and when it is
-        gone. While there is one, resets are refused (no episode starts on a shared plant)
-        and the agent stops; a command still moves the plant (in lockstep, its states are
-        what the agent waits for, so the agent can say what it found)."""
-        if problem == self._sharing:
-            return
-        if problem is None:
-            self.get_logger().info("one plant, one commander again")
-        else:
-            self.get_logger().error(f"{problem} (a process killed moments ago stays in the "
-                                    "ROS graph until its DDS lease ends)")
-        self._sharing = problem
-
     def _check_graph(self):
-        self._log_sharing(contract.sharing_problem(self, self.plant_namespace))
+        # A shared plant's commands still move it (in lockstep its states are what the
+        # agent waits for, so the agent can say what it found); its resets are refused.
+        self._sharing.check()
         for info in self.get_publishers_info_by_topic(self.command_topic):
             if info.topic_type == contract.CMD_VOLTAGE_TYPE:
                 continue

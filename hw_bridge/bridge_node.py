@@ -104,13 +104,13 @@ class BridgeNode(LifecycleNode):
         super().__init__("bridge", namespace="/cartpole", **node_kwargs)
         self.loop = None
         self._transition_error = ""
-        self._sharing = None              # the last isolation problem logged
         try:
             specs = PARAMETERS + (namespace_spec(self.get_namespace()),)
             values = declare_parameters(self, specs)
             refuse_unknown_parameters(self, specs)
             self.values = values
             self.plant_namespace = checked_namespace(values["namespace"])
+            self._sharing = contract.SharingWatch(self, self.plant_namespace)
             self.safety = Safety(Limits(values["max_voltage"], values["cmd_timeout"]))
             self.reset_config = ResetConfig(start_timeout=values["start_timeout"])
             self._active = False
@@ -263,7 +263,7 @@ class BridgeNode(LifecycleNode):
         if loop is None or not self._active:
             response.success, response.message = False, "reset: the bridge is not active"
             return response
-        problem = self._check_sharing()
+        problem = self._sharing.check()
         if problem is not None:
             response.success, response.message = False, f"{contract.REFUSED} {problem}"
             return response
@@ -280,21 +280,8 @@ class BridgeNode(LifecycleNode):
             f"{name}={value}" for name, value in changes.items()))
 
     # -- diagnostics --------------------------------------------------------------------------
-    def _check_sharing(self):
-        """The isolation problem (DESIGN §3) the graph shows, or None; logged when it
-        appears or changes, and when it is gone. Like the sim, a shared bridge refuses
-        resets, so no episode starts on it."""
-        problem = contract.sharing_problem(self, self.plant_namespace)
-        if problem != self._sharing:
-            if problem is None:
-                self.get_logger().info("one plant, one commander again")
-            else:
-                self.get_logger().error(problem)
-            self._sharing = problem
-        return problem
-
     def _publish_diagnostics(self):
-        self._check_sharing()
+        self._sharing.check()
         state, reason = self.safety.status()
         loop = self.loop
         values = dataclasses.asdict(self.safety.counters)
