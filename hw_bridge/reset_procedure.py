@@ -17,9 +17,8 @@ Each failure is a :class:`ResetFailed` whose message says what failed, with the 
 import math
 from dataclasses import dataclass
 
-from cartpole_sim.physics import wrap_angle
-
-DEVICE_PERIOD = 0.002
+from cartpole_sim.physics import TRACK_HALF_WIDTH, wrap_angle
+from hw_bridge.link import DEVICE_PERIOD
 
 
 class ResetFailed(Exception):
@@ -34,7 +33,7 @@ class ResetConfig:
     min_push: float = 2.0              # s into an end stop at least
     stop_speed: float = 1e-4           # m/s: the cart is stopped by the end stop
     push_timeout: float = 10.0         # s per end stop
-    travel: float = 0.814              # m between the end stops (2 × 0.407)
+    travel: float = 2 * TRACK_HALF_WIDTH   # m between the end stops, 0.814
     travel_tolerance: float = 0.05     # m
     centre_tolerance: float = 0.0075   # m
     centre_rest_speed: float = 0.01    # m/s: the cart stands at the centre

@@ -22,8 +22,10 @@ import threading
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
-DEVICE_PERIOD = 0.002            # s per device tick (the 500 Hz server build)
-SOFT_LIMIT = 0.307               # m, V19's episode end: only centre-ward volts beyond it
+from cartpole_sim.physics import SAFE_X_LIMIT
+from hw_bridge.link import DEVICE_PERIOD
+
+SOFT_LIMIT = SAFE_X_LIMIT        # m, V19's episode end: only centre-ward volts beyond it
 HARD_LIMIT = 0.35                # m, a latched fault beyond it
 MAX_SPEED = 3.0                  # m/s, a latched fault beyond it
 DEFAULT_MAX_VOLTAGE = 5.0        # V
