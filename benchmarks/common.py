@@ -227,23 +227,6 @@ def ros_client(domain, name="benchmark"):
         context.try_shutdown()
 
 
-def start_and_wait(group, name, argv, log, pattern, timeout=SIM_READY_TIMEOUT):
-    """Start ``argv`` as ``name`` in ``group`` (a ProcessGroup), its output into ``log``,
-    and wait until that output matches ``pattern``: the match (RuntimeError, with the
-    output, when the process ends first or ``timeout`` passes)."""
-    import re
-    with open(log, "wb") as out:
-        process = group.start(name, argv, stdout=out, stderr=subprocess.STDOUT,
-                              stdin=subprocess.DEVNULL)
-    deadline = time.monotonic() + timeout
-    while not (match := re.search(pattern, Path(log).read_text(errors="replace"))):
-        if process.poll() is not None or time.monotonic() > deadline:
-            raise RuntimeError(f"{name} did not start ({log}):\n"
-                               + Path(log).read_text(errors="replace")[-2000:])
-        time.sleep(0.05)
-    return match
-
-
 @contextlib.contextmanager
 def bridge_plant(domain, folder, namespace, device_argv=None):
     """A fake device (``device_argv``, default ``ros2 run hw_bridge fake_device --port 0``;
@@ -254,10 +237,10 @@ def bridge_plant(domain, folder, namespace, device_argv=None):
     env = dict(os.environ, **this_machine_only(domain), PYTHONUNBUFFERED="1",
                RCUTILS_COLORIZED_OUTPUT="0")
     with ProcessGroup(env) as group:
-        port = start_and_wait(group, "device", device_argv, Path(folder) / "device.log",
-                              r"listening on [\d.]+:(\d+)").group(1)
-        start_and_wait(group, "bridge", ros2_command(
+        port = group.start_and_wait("device", device_argv, Path(folder) / "device.log",
+                                    r"listening on [\d.]+:(\d+)", SIM_READY_TIMEOUT).group(1)
+        group.start_and_wait("bridge", ros2_command(
             "hw_bridge", "bridge", "--ros-args", "-r", f"__ns:={namespace}",
             "-p", "host:=127.0.0.1", "-p", f"port:={port}"), Path(folder) / "bridge.log",
-            r"ready:")
+            r"ready:", SIM_READY_TIMEOUT)
         yield namespace

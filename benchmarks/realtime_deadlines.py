@@ -46,9 +46,9 @@ def sim_plant(domain, folder):
     from cartpole_sim.ros_common.launch import ProcessGroup, ros2_command
     with ProcessGroup(dict(os.environ, **this_machine_only(domain), PYTHONUNBUFFERED="1",
                            RCUTILS_COLORIZED_OUTPUT="0")) as group:
-        common.start_and_wait(group, "sim", ros2_command(
+        group.start_and_wait("sim", ros2_command(
             "cartpole_sim", "sim", "--ros-args", "-p", "mode:=realtime", "-r",
-            f"__ns:={NAMESPACE}"), Path(folder) / "sim.log", r"ready:")
+            f"__ns:={NAMESPACE}"), Path(folder) / "sim.log", r"ready:", common.SIM_READY_TIMEOUT)
         yield NAMESPACE
 
 

@@ -20,7 +20,6 @@ import json
 import os
 import shlex
 import socket
-import subprocess
 import sys
 import threading
 import time
@@ -156,18 +155,6 @@ class DiagnosticsWatch:
         return f"{self.last.message}; {figures}"
 
 
-def wait_for_device(log_path, process):
-    """Wait for the fake device's listening line (RuntimeError if it exits or is slow)."""
-    deadline = time.monotonic() + DEVICE_READY_TIMEOUT
-    while True:
-        with open(log_path, encoding="utf-8", errors="replace") as handle:
-            if "listening on" in handle.read():
-                return
-        if process.poll() is not None or time.monotonic() > deadline:
-            raise RuntimeError(f"the fake device did not start (see {log_path})")
-        time.sleep(0.05)
-
-
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] in (["-h"], ["--help"]):
@@ -190,11 +177,9 @@ def main(argv=None):
           f"(127.0.0.1:{port})", flush=True)
     device_log = os.path.join(os.environ.get("TMPDIR", "/tmp"), f"fake_device_{port}.log")
     with ProcessGroup(env) as group, DiagnosticsWatch() as diagnostics:
-        with open(device_log, "wb") as log:
-            device = group.start("device", processes.pop("device"), stdout=log,
-                                 stderr=subprocess.STDOUT)
         try:
-            wait_for_device(device_log, device)
+            group.start_and_wait("device", processes.pop("device"), device_log,
+                                 r"listening on", DEVICE_READY_TIMEOUT)
         except RuntimeError as error:
             print(f"rehearse: error: {error}", file=sys.stderr)
             return 1

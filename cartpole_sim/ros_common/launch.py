@@ -8,6 +8,7 @@ Launchers (``system``, ``rehearse``) read their own ``--ros-args -p name:=value`
 """
 import ctypes
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -78,6 +79,25 @@ class ProcessGroup:
     def start(self, name, argv, **popen_args):
         self.processes[name] = start_child(argv, env=self.env, **popen_args)
         return self.processes[name]
+
+    def start_and_wait(self, name, argv, log, pattern, timeout):
+        """Start ``argv`` as ``name``, its output (stdout and stderr) into the file ``log``,
+        and wait until that output matches ``pattern``: the match; RuntimeError naming the
+        log and ending with its last lines when the process ends first or ``timeout``
+        seconds pass."""
+        with open(log, "wb") as out:
+            process = self.start(name, argv, stdout=out, stderr=subprocess.STDOUT,
+                                 stdin=subprocess.DEVNULL)
+        deadline = time.monotonic() + timeout
+        while True:
+            with open(log, encoding="utf-8", errors="replace") as handle:
+                output = handle.read()
+            match = re.search(pattern, output)
+            if match:
+                return match
+            if process.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"{name} did not start ({log}):\n{output[-2000:]}")
+            time.sleep(0.05)
 
     def __enter__(self):
         return self
