@@ -23,7 +23,7 @@ from cartpole_sim import contract, tasks
 from cartpole_sim.ros_common.names import normalise_namespace, topic_name
 from cartpole_sim.ros_common.params import ParameterError
 from cartpole_sim.ros_common.process import JobError
-from cartpole_sim.ros_common.waiting import spin_until
+from cartpole_sim.ros_common.waiting import spin_for, spin_until
 
 TRANSPORTS = ("ros", "local")      # plants over ROS, or the same number in-process
 MODES = ("lockstep", "realtime")    # a plant's read-only `mode` parameter (DESIGN §3)
@@ -283,9 +283,7 @@ class RemotePlants:
                     raise JobError(f"plant {self.namespaces[i]} failed to reset: "
                                    f"{response.message}")
             if asking:
-                pause = time.monotonic() + REFUSED_RESET_RETRY_SEC
-                spin_until(self.executor, lambda: time.monotonic() >= pause,
-                           2 * REFUSED_RESET_RETRY_SEC, lambda: None)
+                spin_for(self.executor, REFUSED_RESET_RETRY_SEC)
         return responses
 
     def _collect(self, i, count):

@@ -250,9 +250,8 @@ class RosTestNode:
                         between=lambda: self.executor.spin_once(timeout_sec=0.05))
 
     def spin_for(self, seconds):
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=min(0.05, max(deadline - time.monotonic(), 0)))
+        from cartpole_sim.ros_common.waiting import spin_for
+        spin_for(self.executor, seconds)
 
     def wait_for_service(self, client, timeout=DEFAULT_TIMEOUT):
         self.spin_until(client.service_is_ready, timeout, f"service {client.srv_name}")

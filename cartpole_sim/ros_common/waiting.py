@@ -13,3 +13,10 @@ def spin_until(executor, done, timeout, timed_out):
         if time.monotonic() > deadline:
             raise timed_out()
         executor.spin_once(timeout_sec=SPIN_PERIOD_SEC)
+
+
+def spin_for(executor, seconds):
+    """Spin ``executor`` for ``seconds`` (callbacks keep running meanwhile)."""
+    deadline = time.monotonic() + seconds
+    while (left := deadline - time.monotonic()) > 0:
+        executor.spin_once(timeout_sec=min(SPIN_PERIOD_SEC, left))
