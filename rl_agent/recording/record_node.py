@@ -12,13 +12,13 @@ import datetime
 import os
 import signal
 import sys
-import tempfile
 import threading
 import time
 
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
+from cartpole_sim.ros_common.environment import add_profiles
 from cartpole_sim.ros_common.params import (ParameterError, ParamSpec, StartupError,
                                             declare_parameters, parameter_help,
                                             unknown_parameter_overrides)
@@ -252,9 +252,7 @@ parameters:
 # resource limits), and a reliable writer facing a full reader blocks its publish calls
 # (up to 100 ms each): a recorder short of CPU would slow the sim down, then lose
 # messages. This default reader profile of the recorder's process lifts the cap.
-READER_PROFILE = f"""<?xml version="1.0" encoding="UTF-8"?>
-<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <profiles>
+READER_PROFILE = f"""
     <data_reader profile_name="quanser_im_recorder" is_default_profile="true">
       <topic>
         <resourceLimitsQos>
@@ -266,22 +264,13 @@ READER_PROFILE = f"""<?xml version="1.0" encoding="UTF-8"?>
       </topic>
       <historyMemoryPolicy>DYNAMIC_REUSABLE</historyMemoryPolicy>
     </data_reader>
-  </profiles>
-</dds>
 """
 
 
 def use_deep_reader_profile():
-    """Point Fast DDS at :data:`READER_PROFILE` (before rclpy starts), unless the user
-    set ``FASTRTPS_DEFAULT_PROFILES_FILE`` already."""
-    if os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE"):
-        return
-    path = os.path.join(tempfile.gettempdir(), "quanser_im_recorder_fastdds.xml")
-    partial = f"{path}.{os.getpid()}"
-    with open(partial, "w", encoding="utf-8") as handle:
-        handle.write(READER_PROFILE)
-    os.replace(partial, path)
-    os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = path
+    """Add :data:`READER_PROFILE` to the process's Fast DDS profiles (before rclpy
+    starts), unless the user chose a profiles file (``environment.add_profiles``)."""
+    add_profiles(READER_PROFILE, "quanser_im_recorder_fastdds")
 
 
 def main(args=None):
