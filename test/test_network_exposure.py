@@ -13,12 +13,16 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
+import xml.etree.ElementTree as ElementTree
 from pathlib import Path
 
 import pytest
 
-from cartpole_sim.ros_common.environment import PROFILES_VARIABLE, prepare_environment
+from cartpole_sim.ros_common.environment import (DISCOVERY_VARIABLES, LOOPBACK_PROFILE,
+                                                 PROFILES_VARIABLE, add_profiles,
+                                                 prepare_environment)
 from cartpole_sim.ros_common.launch import start_child
 
 CLOSED, OPEN = "/exposure_closed", "/exposure_open"
@@ -28,6 +32,46 @@ WATCH_AFTER_FIRST_ANSWER = 10.0
 PROBE_DEADLINE = 30.0
 DEFAULTS = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "", PROFILES_VARIABLE: ""}   # nothing chosen
 OPT_IN = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", PROFILES_VARIABLE: ""}
+# What a user may set to choose who their processes discover, one example each.
+USER_CHOICES = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "ROS_STATIC_PEERS": "192.0.2.7",
+                "ROS_DISCOVERY_SERVER": "192.0.2.7:11811",
+                PROFILES_VARIABLE: "/home/user/fastdds.xml"}
+
+
+def test_the_loopback_default_gives_way_to_any_discovery_choice_of_the_user(monkeypatch):
+    assert sorted(USER_CHOICES) == sorted(DISCOVERY_VARIABLES)
+    for name in DISCOVERY_VARIABLES:
+        monkeypatch.setenv(name, "")          # set but empty: nothing chosen
+    prepare_environment()
+    assert os.environ[PROFILES_VARIABLE] == LOOPBACK_PROFILE
+    for chosen, value in USER_CHOICES.items():
+        for name in DISCOVERY_VARIABLES:
+            monkeypatch.delenv(name, raising=False)
+        monkeypatch.setenv(chosen, value)
+        prepare_environment()
+        assert {name: os.environ.get(name) for name in DISCOVERY_VARIABLES} == {
+            name: value if name == chosen else None for name in DISCOVERY_VARIABLES}
+
+
+def _local_names(path):
+    root = ElementTree.fromstring(Path(path).read_bytes())
+    return [element.tag.split("}")[-1] for element in root]
+
+
+def test_added_profiles_keep_the_loopback_ones_and_a_users_file_wins(monkeypatch, tmp_path):
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    reader = '<data_reader profile_name="probe_reader" is_default_profile="true"/>'
+    monkeypatch.setenv(PROFILES_VARIABLE, LOOPBACK_PROFILE)       # this machine only
+    merged = add_profiles(reader, "probe")
+    assert os.environ[PROFILES_VARIABLE] == merged and Path(merged).parent == tmp_path
+    assert _local_names(merged) == _local_names(LOOPBACK_PROFILE) + ["data_reader"]
+    assert "<address>127.0.0.1</address>" in Path(merged).read_text()
+    monkeypatch.setenv(PROFILES_VARIABLE, "")                    # opted in: reader only
+    assert _local_names(add_profiles(reader, "probe")) == ["data_reader"]
+    assert len(list(tmp_path.glob("probe-*.xml"))) == 2            # one file per content
+    monkeypatch.setenv(PROFILES_VARIABLE, "/home/user/fastdds.xml")
+    assert add_profiles(reader, "probe") is None
+    assert os.environ[PROFILES_VARIABLE] == "/home/user/fastdds.xml"
 
 
 def _ip(*args):
