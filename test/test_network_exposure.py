@@ -74,8 +74,22 @@ def test_added_profiles_keep_the_loopback_ones_and_a_users_file_wins(monkeypatch
     assert os.environ[PROFILES_VARIABLE] == "/home/user/fastdds.xml"
 
 
+NAMESPACE_PREFIX = "qim_other_host_"
+
+
 def _ip(*args):
     return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=30)
+
+
+def _delete_abandoned_namespaces():
+    """Those of test runs killed before their teardown (their pid is gone); deleting a
+    namespace deletes its veth pair."""
+    for line in _ip("netns", "list").stdout.splitlines():
+        name = line.split()[0]
+        pid = name[len(NAMESPACE_PREFIX):]
+        if name.startswith(NAMESPACE_PREFIX) and pid.isdigit() and \
+                not Path(f"/proc/{pid}").exists():
+            _ip("netns", "del", name)
 
 
 @pytest.fixture
@@ -84,8 +98,9 @@ def other_host():
     deleted at teardown whatever happened."""
     if os.geteuid() != 0 or shutil.which("ip") is None:
         pytest.skip("a network namespace needs root and iproute2's ip")
+    _delete_abandoned_namespaces()
     pid = os.getpid()
-    namespace, veth = f"qim_other_host_{pid}", f"qimx{pid}"
+    namespace, veth = f"{NAMESPACE_PREFIX}{pid}", f"qimx{pid}"
     subnet = f"198.18.{pid % 250}"          # RFC 2544's test range, never a lab's
     made = _ip("netns", "add", namespace)
     if made.returncode != 0:
