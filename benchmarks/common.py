@@ -1,6 +1,6 @@
-"""Helpers shared by the training benchmarks (train_speed, stab_reproduction,
-sb3_comparison): one torch thread, the thesis configs and agents, run summaries, sim
-processes on a private ROS domain, and the JSON result files.
+"""Helpers shared by the benchmarks: one torch thread, the thesis configs and agents, run
+summaries, sim processes and whole ``system`` runs on a private ROS domain, bag audits,
+and the JSON result files.
 
 Not a library module: the scripts put ``benchmarks/`` on ``sys.path`` by running from it.
 """
@@ -17,9 +17,12 @@ prepare_environment()     # what the entry points do (ament index, DDS transport
 import contextlib  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
+import re  # noqa: E402
+import signal  # noqa: E402
 import statistics  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
+import threading  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -165,6 +168,21 @@ def acquire_ros_domain():
                           + [d for d in ALL_DOMAINS if d not in PREFERRED_DOMAINS])
 
 
+def ros_environment(domain):
+    """This process's environment for a child on ``domain`` (loopback only), unbuffered
+    and without colour codes, so its log lines can be read as they come."""
+    return dict(os.environ, **this_machine_only(domain), PYTHONUNBUFFERED="1",
+                RCUTILS_COLORIZED_OUTPUT="0")
+
+
+def stop_on_sigterm():
+    """Make SIGTERM raise KeyboardInterrupt: a benchmark stopped with ``kill`` stops its
+    processes (the context managers' exits) as on Ctrl-C."""
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+    signal.signal(signal.SIGTERM, interrupt)
+
+
 class SimProcesses:
     """``count`` sims (``ros2 run cartpole_sim sim``, namespaces :func:`plant_names`) on
     ``domain``, each in its own session with its output in a log file. A context manager:
@@ -172,8 +190,7 @@ class SimProcesses:
 
     def __init__(self, count, domain, log_dir):
         from cartpole_sim.ros_common.launch import ProcessGroup, ros2_command
-        self.group = ProcessGroup(dict(os.environ, **this_machine_only(domain),
-                                       PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0"))
+        self.group = ProcessGroup(ros_environment(domain))
         self.logs = [Path(log_dir) / f"sim_{i}.log" for i in range(count)]
         self.processes = []
         for namespace, log in zip(plant_names(count), self.logs):
@@ -234,9 +251,7 @@ def bridge_plant(domain, folder, namespace, device_argv=None):
     in ``namespace`` on ``domain``; yields the namespace, stops both on exit."""
     from cartpole_sim.ros_common.launch import ProcessGroup, ros2_command
     device_argv = device_argv or ros2_command("hw_bridge", "fake_device", "--port", "0")
-    env = dict(os.environ, **this_machine_only(domain), PYTHONUNBUFFERED="1",
-               RCUTILS_COLORIZED_OUTPUT="0")
-    with ProcessGroup(env) as group:
+    with ProcessGroup(ros_environment(domain)) as group:
         port = group.start_and_wait("device", device_argv, Path(folder) / "device.log",
                                     r"listening on [\d.]+:(\d+)", SIM_READY_TIMEOUT).group(1)
         group.start_and_wait("bridge", ros2_command(
@@ -244,3 +259,102 @@ def bridge_plant(domain, folder, namespace, device_argv=None):
             "-p", "host:=127.0.0.1", "-p", f"port:={port}"), Path(folder) / "bridge.log",
             r"ready:", SIM_READY_TIMEOUT)
         yield namespace
+
+
+class SystemRun:
+    """``ros2 run rl_agent system`` with ``parameters`` (``-p name:=value``) on ``domain``
+    (``isolate:=false``: the benchmark's own domain), its output and its children's into
+    ``log``, the arrival time of every line kept for :meth:`wait_for`. A context manager:
+    leaving it stops the system (SIGINT, so it stops its children in order; then SIGTERM,
+    then SIGKILL)."""
+
+    def __init__(self, domain, log, **parameters):
+        from cartpole_sim.ros_common.launch import ProcessGroup, ros2_command
+        self.group = ProcessGroup(ros_environment(domain))
+        argv = ros2_command("rl_agent", "system", "--ros-args", *[
+            arg for k, v in {"isolate": "false", **parameters}.items()
+            for arg in ("-p", f"{k}:={v}")])
+        self.lines = []                     # (seconds since the start, line)
+        self._arrived = threading.Condition()
+        self._ended = False
+        self.started = time.monotonic()
+        self.process = self.group.start("system", argv, stdout=subprocess.PIPE,
+                                        stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        threading.Thread(target=self._read, args=(log,), daemon=True).start()
+
+    def _read(self, log):
+        with open(log, "w", encoding="utf-8") as out:
+            for raw in self.process.stdout:
+                line = raw.decode("utf-8", errors="replace").rstrip("\n")
+                out.write(line + "\n")
+                out.flush()
+                with self._arrived:
+                    self.lines.append((time.monotonic() - self.started, line))
+                    self._arrived.notify_all()
+        with self._arrived:
+            self._ended = True
+            self._arrived.notify_all()
+
+    def wait_for(self, pattern, timeout, count=1):
+        """Seconds from the start to the ``count``-th line matching ``pattern``;
+        RuntimeError with the last lines when the output ends first or ``timeout`` s pass."""
+        deadline = time.monotonic() + timeout
+        with self._arrived:
+            while True:
+                found = [t for t, line in self.lines if re.search(pattern, line)]
+                if len(found) >= count:
+                    return found[count - 1]
+                left = deadline - time.monotonic()
+                if self._ended or left <= 0:
+                    tail = "\n".join(line for _, line in self.lines[-15:])
+                    raise RuntimeError(f"system: no {count} line(s) matching {pattern!r} "
+                                       f"({'it ended' if self._ended else 'timed out'}):\n{tail}")
+                self._arrived.wait(min(left, 1.0))
+
+    def matching(self, pattern):
+        """The output lines matching ``pattern`` so far."""
+        with self._arrived:
+            return [line for _, line in self.lines if re.search(pattern, line)]
+
+    def wait(self, timeout):
+        """The system's exit code once it ends by itself (RuntimeError after ``timeout``)."""
+        try:
+            return self.process.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise RuntimeError(f"system still running after {timeout:g} s") from None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+    def stop(self):
+        """Stop the system (and so its children) if it runs; its exit code."""
+        self.group.stop()
+        return self.process.wait()
+
+
+def audit_bag(path):
+    """{topic: figures} of a bag: ``messages``, payload ``bytes``, and for cart-pole
+    JointState topics (a plant's ``joint_states``) the plant ticks: ``first_tick``,
+    ``last_tick``, ``missing_ticks`` (between the first and the last, not in the bag) and
+    ``duplicate_ticks``."""
+    from cartpole_sim import contract
+    from rl_agent.recording.reader import BagReader
+    unpack = contract.JointStateCdr().unpack
+    figures, ticks = {}, {}
+    with BagReader(str(path)) as reader:
+        for message in reader.messages():
+            topic = figures.setdefault(message.topic, {"messages": 0, "bytes": 0})
+            topic["messages"] += 1
+            topic["bytes"] += len(message.data)
+            if message.topic.endswith("/" + contract.JOINT_STATES_TOPIC):
+                ticks.setdefault(message.topic, []).append(unpack(message.data)[0])
+    for name, seen in ticks.items():
+        distinct = set(seen)
+        figures[name].update({
+            "first_tick": min(seen), "last_tick": max(seen),
+            "missing_ticks": max(seen) - min(seen) + 1 - len(distinct),
+            "duplicate_ticks": len(seen) - len(distinct)})
+    return figures

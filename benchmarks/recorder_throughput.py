@@ -29,8 +29,6 @@ from pathlib import Path
 import common
 
 from cartpole_sim import contract
-from cartpole_sim.ros_common.environment import this_machine_only
-from rl_agent.recording.reader import BagReader
 from rl_agent.recording.topics import recorder_command
 
 EPISODE_TRANSITIONS = 2000
@@ -62,15 +60,11 @@ class Recorder:
                 time.sleep(0.05)
 
     def stop(self):
-        """SIGINT (the bag is closed with its summary); {topic: (messages, payload bytes)}."""
+        """SIGINT (the bag is closed with its summary); the bag's
+        :func:`common.audit_bag`."""
         os.killpg(self.process.pid, signal.SIGINT)
         self.process.wait(timeout=60)
-        recorded = {}
-        with BagReader(str(self.out)) as reader:
-            for message in reader.messages():
-                count, size = recorded.get(message.topic, (0, 0))
-                recorded[message.topic] = (count + 1, size + len(message.data))
-        return recorded
+        return common.audit_bag(self.out)
 
 
 def wait_for_recorder(node, executor, topics, settle=1.0):
@@ -125,9 +119,10 @@ def lockstep_round(node, executor, domain, folder, compression, transitions):
             return result
         recorded = recorder.stop()
     published = {f"{NAMESPACE}/cmd_voltage": commands, f"{NAMESPACE}/joint_states": states}
-    drops = {topic: count - recorded.get(topic, (0, 0))[0] for topic, count in published.items()}
-    messages = sum(recorded.get(topic, (0, 0))[0] for topic in published)
-    payload = sum(recorded.get(topic, (0, 0))[1] for topic in published)
+    got = {topic: recorded.get(topic, {"messages": 0, "bytes": 0}) for topic in published}
+    drops = {topic: count - got[topic]["messages"] for topic, count in published.items()}
+    messages = sum(figures["messages"] for figures in got.values())
+    payload = sum(figures["bytes"] for figures in got.values())
     size = recorder.out.stat().st_size
     result.update({
         "plant_messages": messages, "drops": drops,
@@ -136,13 +131,8 @@ def lockstep_round(node, executor, domain, folder, compression, transitions):
         "bag_mb_per_s": round(size / seconds / 1e6, 3),
         "bag_bytes": size,
         "bag_mb_per_million_transitions": round(size / transitions, 1),   # bytes/tr = MB/1e6 tr
-        "other_topics": {t: c for t, (c, _) in recorded.items() if t not in published}})
+        "other_topics": {t: f["messages"] for t, f in recorded.items() if t not in published}})
     return result
-
-
-def flood_env(domain):
-    return dict(os.environ, **this_machine_only(domain),
-                PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0")
 
 
 def flood(node, executor, recorder, quick):
@@ -171,7 +161,7 @@ def flood(node, executor, recorder, quick):
     time.sleep(1.0)                        # let the recorder take what DDS delivered
     recorded = recorder.stop()
     for rate, (count, seconds) in sent.items():
-        got = recorded.get(f"/flood_{rate}", (0, 0))[0]
+        got = recorded.get(f"/flood_{rate}", {"messages": 0})["messages"]
         results.append({"target_per_s": rate, "sent": count,
                         "achieved_per_s": round(count / seconds, 1), "recorded": got,
                         "drops": count - got})
@@ -189,7 +179,7 @@ def main():
     with tempfile.TemporaryDirectory() as tmp, common.ros_client(domain) as (node, executor):
         for name in ("no_recorder", "none", "zstd"):
             rounds[name] = lockstep_round(node, executor, domain, Path(tmp), name, transitions)
-        recorder = Recorder(Path(tmp) / "flood.mcap", flood_env(domain),
+        recorder = Recorder(Path(tmp) / "flood.mcap", common.ros_environment(domain),
                             Path(tmp) / "flood.log")
         floods = flood(node, executor, recorder, args.quick)
     lock.close()
