@@ -14,19 +14,21 @@ import math
 
 from cartpole_sim import physics, tasks
 from cartpole_sim.controller import SwingUpBalanceController, drive_episode
-from cartpole_sim.ros_common.params import ParamSpec, declare_parameters
+from cartpole_sim.ros_common.params import (EPISODES_MAX, SEED_MAX, TIMEOUT_MAX, ParamSpec,
+                                            declare_parameters)
 from cartpole_sim.ros_common.process import run_job
 from cartpole_sim.plant_client import make_task_env, parse_plants, timing_summary
 
 CARTPOLE_TASKS = tuple(t for t, spec in tasks.TASKS.items() if spec.plant == "cartpole")
 PARAMETERS = (
     ParamSpec("task", "CartpoleSwingShort-v0", str, choices=CARTPOLE_TASKS),
-    ParamSpec("episodes", 1, int, minimum=1),
+    ParamSpec("episodes", 1, int, minimum=1, maximum=EPISODES_MAX),
     ParamSpec("namespace", "/cartpole", str),
-    ParamSpec("seed", 0, int, minimum=0),
+    ParamSpec("seed", 0, int, minimum=0, maximum=SEED_MAX),
     ParamSpec("model", "quanser_v19", str, choices=physics.MODELS),
-    ParamSpec("timeout", 10.0, float, minimum=0.0, exclusive_minimum=True),
-    ParamSpec("progress_period", 2.0, float, minimum=0.0, exclusive_minimum=True),
+    ParamSpec("timeout", 10.0, float, minimum=0.0, exclusive_minimum=True, maximum=TIMEOUT_MAX),
+    ParamSpec("progress_period", 2.0, float, minimum=0.0, exclusive_minimum=True,
+              maximum=TIMEOUT_MAX),
     ParamSpec("velocity_filter", 0.0, float, minimum=0.0, maximum=1e4),
 )
 

@@ -6,8 +6,12 @@ rewards, end rules) stays in the task env: the same code scores local and remote
 Each plant's read-only ``mode`` says how it is driven: ``lockstep`` (a command advances
 ``hold_steps`` ticks, the agent waits for their states) or ``realtime`` (the plant ticks at
 500 Hz on its own; the agent answers every ``hold_steps``-th state and counts the answers
-that come too late, docs/realtime.md). A plant that stops answering raises
-:class:`PlantTimeoutError` after ``timeout`` seconds.
+that come too late, docs/realtime.md). A plant that stops answering for ``timeout``
+seconds, or whose process leaves the ROS graph, is *lost*: its episode is dropped (see
+``VecPlant.lost_plants``), and its next reset waits up to ``timeout`` seconds for it to
+come back (a sim the ``system`` supervisor restarted, a bridge whose link returned),
+configures it again and goes on; one that does not come back raises
+:class:`PlantTimeoutError` naming it.
 """
 import time
 from collections import deque
@@ -21,9 +25,9 @@ from std_srvs.srv import Trigger
 
 from cartpole_sim import contract, tasks
 from cartpole_sim.ros_common.names import normalise_namespace, topic_name
-from cartpole_sim.ros_common.params import ParameterError
+from cartpole_sim.ros_common.params import PARTICIPANTS_MAX, ParameterError, ParamSpec
 from cartpole_sim.ros_common.process import JobError
-from cartpole_sim.ros_common.waiting import spin_for, spin_until
+from cartpole_sim.ros_common.waiting import spin_for, spin_until, spin_while_waiting
 
 TRANSPORTS = ("ros", "local")      # plants over ROS, or the same number in-process
 MODES = ("lockstep", "realtime")    # a plant's read-only `mode` parameter (DESIGN §3)
@@ -37,6 +41,9 @@ SHARING_CHECK_PERIOD = 20           # commands between checks that each plant is
 # problem must outlive this before it is taken for a live second commander.
 SHARING_SETTLE_SEC = 30.0
 REFUSED_RESET_RETRY_SEC = 0.5       # between resets a plant refused as shared
+RESET_ATTEMPTS = 3                  # resets of a plant that does not answer, recovering it
+GONE_CHECK_SEC = 0.5                # waiting this long for states, look for a process gone
+RECOVERY_SEED_STRIDE = 7_919        # a plant configured again gets seed + i + stride · k
 
 
 class PlantTimeoutError(JobError):
@@ -51,7 +58,8 @@ class RemotePlants:
     inference can be batched across plants (thesis §6.1, as processes). Realtime plants
     count (cumulatively) ``deadline_misses``, the answers sent after the plant's next
     decision state had arrived, and ``state_gaps``, plant ticks whose state never came;
-    both stay 0 in lockstep. ``answers`` counts the commands sent to plants.
+    both stay 0 in lockstep. ``answers`` counts the commands sent to plants,
+    ``lost_episodes`` the episodes lost to a plant that stopped answering.
     """
 
     def __init__(self, node, executor, namespaces, timeout=10.0):
@@ -61,8 +69,11 @@ class RemotePlants:
         self.timeout = float(timeout)
         self.hold_steps = None
         self.mode = None
-        self.answers = self.deadline_misses = self.state_gaps = 0
+        self.answers = self.deadline_misses = self.state_gaps = self.lost_episodes = 0
         self.state = np.zeros((self.num_envs, 4))
+        self._lost = np.zeros(self.num_envs, bool)
+        self._recoveries = [0] * self.num_envs
+        self._configuration = None                           # (initial_state, hold, seed)
         self._declared = None                                # parameter names per plant
         self._driving = np.zeros(self.num_envs, bool)        # realtime: commanded since reset
         self._inbox = [deque() for _ in self.namespaces]     # raw CDR as received
@@ -98,8 +109,7 @@ class RemotePlants:
 
     def _silent(self, indices, expected):
         """'plant /a, /b' of the plants in ``indices`` whose inbox holds < ``expected``."""
-        names = [self.namespaces[i] for i in indices if len(self._pending[i]) < expected]
-        return f"plant{'s' if len(names) > 1 else ''} {', '.join(names)}"
+        return self._names([i for i in indices if len(self._pending[i]) < expected])
 
     def connect(self):
         """Wait until every plant's topics, reset and parameter services are matched, then
@@ -144,13 +154,16 @@ class RemotePlants:
                 "lockstep and realtime plants in separate runs")
         self.mode = modes[0]
 
-    def _settle_sharing(self):
-        """Wait until every plant is alone (up to SHARING_SETTLE_SEC), else JobError."""
+    def _settle_sharing(self, indices=None):
+        """Wait until every plant (of ``indices``) is alone (up to SHARING_SETTLE_SEC),
+        else JobError."""
         found = []                      # the problems of the last look: (namespace, why)
+        namespaces = [self.namespaces[i] for i in (
+            range(self.num_envs) if indices is None else indices)]
 
         def alone():
             first_look = not found
-            found[:] = [(ns, why) for ns in self.namespaces
+            found[:] = [(ns, why) for ns in namespaces
                         for why in [contract.sharing_problem(self.node, ns)] if why]
             if found and first_look:
                 self.node.get_logger().warning(
@@ -217,37 +230,53 @@ class RemotePlants:
         the agent's own count of states per answer in realtime. With ``seed``, a plant that
         declares one (the sim; the bridge has none) is reseeded ``seed + i``: the episodes
         of in-process env i of the same seed."""
+        self._configuration = (initial_state, int(hold_steps), seed)
+        self._configure(range(self.num_envs))
+        self.hold_steps = int(hold_steps)
+
+    def _configure(self, indices):
+        """Send plants ``indices`` the configuration of :meth:`configure`; a plant
+        configured again after it was lost gets a seed of its own (not its first
+        episodes' starts again)."""
+        initial_state, hold_steps, seed = self._configuration
         requests = {}
-        for i in range(self.num_envs):
+        for i in indices:
             parameters = [Parameter("initial_state", value=initial_state)]
             if self.mode == "lockstep":
-                parameters.append(Parameter("hold_steps", value=int(hold_steps)))
+                parameters.append(Parameter("hold_steps", value=hold_steps))
             if seed is not None and "seed" in self._declared[i]:
-                parameters.append(Parameter("seed", value=int(seed) + i))
+                parameters.append(Parameter("seed", value=int(
+                    seed + i + RECOVERY_SEED_STRIDE * self._recoveries[i])))
             requests[i] = SetParameters.Request(
                 parameters=[p.to_parameter_msg() for p in parameters])
         # Setting the same values twice before any reset changes nothing, the reseed included.
-        for i, answer in enumerate(self._call_each("set_parameters", requests,
-                                                   "setting parameters")):
+        for i, answer in zip(sorted(requests), self._call_each(
+                "set_parameters", requests, "setting parameters")):
             for result in answer.results:
                 if not result.successful:
                     raise JobError(f"plant {self.namespaces[i]} refused its parameters: "
                                    f"{result.reason}")
-        self.hold_steps = int(hold_steps)
 
     # -- cartpole_sim.plant.VecPlant --------------------------------------------------------
     def reset(self, indices, start=None):
         """Reset plants ``indices``; returns their initial states (len, 4). ``start`` is
         the plants' own ``initial_state`` (set by :meth:`configure`). States older than
         the episode's first tick (a plant's transient-local history, a realtime plant's
-        stream before the reset) are skipped."""
-        for i in indices:
-            self._pending[i].clear()
-        for i, response in self._reset_responses(indices).items():
-            self._last_tick[i] = contract.reset_tick(response.message) - 1
-        self._driving[list(indices)] = True
-        self._spin_until(lambda: all(self._collect(i, 1) for i in indices),
-                         lambda: f"{self._silent(indices, 1)} (initial state after reset)")
+        stream before the reset) are skipped. A lost plant, or one that does not answer
+        its reset or send its first state within ``timeout``, is recovered first (up to
+        RESET_ATTEMPTS times)."""
+        indices = list(indices)
+        for _ in range(RESET_ATTEMPTS):
+            lost = [i for i in indices if self._lost[i]]
+            if lost:
+                self._recover(lost)
+            silent = self._start_episodes(indices)
+            if not silent:
+                break
+            self._lose(silent, "a reset")
+        else:
+            raise PlantTimeoutError(f"{self._names(silent)}: no answer to {RESET_ATTEMPTS} "
+                                    f"resets, each within {self.timeout:g} s")
         for i in indices:
             self.state[i] = self._pending[i].pop(0)
             if not np.isfinite(self.state[i]).all():
@@ -255,24 +284,59 @@ class RemotePlants:
                                f"{self.state[i]}")
         return self.state[list(indices)]
 
+    def _start_episodes(self, indices):
+        """Reset plants ``indices`` and take each one's first state; returns the plants
+        that did not answer within the timeout."""
+        for i in indices:
+            self._pending[i].clear()
+        responses, silent = self._reset_responses(indices)
+        for i, response in responses.items():
+            self._last_tick[i] = contract.reset_tick(response.message) - 1
+        self._driving[indices] = True
+        started = list(responses)
+        spin_while_waiting(self.executor, lambda: all(self._collect(i, 1) for i in started),
+                           self.timeout)
+        return silent + [i for i in started if not self._pending[i]]
+
+    def _recover(self, indices):
+        """Plants ``indices`` were lost: wait up to ``timeout`` for each to answer its
+        parameter service again (PlantTimeoutError naming only the silent ones), configure
+        it again (a restarted sim has its defaults), and let a killed predecessor's
+        endpoints leave the ROS graph (up to SHARING_SETTLE_SEC)."""
+        self.node.get_logger().info(
+            f"waiting up to {self.timeout:g} s for {self._names(indices)} to come back")
+        for i in indices:
+            self._recoveries[i] += 1
+        self._configure(indices)
+        self._settle_sharing(indices)
+        self._lost[list(indices)] = False
+        self.node.get_logger().info(f"{self._names(indices)} back; going on")
+
+    def _names(self, indices):
+        """'plant /a' or 'plants /a, /b'."""
+        names = [self.namespaces[i] for i in indices]
+        return f"plant{'s' if len(names) > 1 else ''} {', '.join(names)}"
+
     def _reset_responses(self, indices):
-        """{i: successful reset response} of plants ``indices``, after checking that each
-        is alone (JobError otherwise). A plant that refuses because it sees itself shared
-        (``contract.REFUSED``) while this node sees it alone is asked again for up to
-        SHARING_SETTLE_SEC: its view of a killed process's endpoints may lag ours."""
+        """({i: successful reset response}, [plants that gave none in time]) of plants
+        ``indices``, after checking that each is alone (JobError otherwise). A plant that
+        refuses because it sees itself shared (``contract.REFUSED``) while this node sees
+        it alone is asked again for up to SHARING_SETTLE_SEC: its view of a killed
+        process's endpoints may lag ours."""
         deadline = time.monotonic() + SHARING_SETTLE_SEC
         answer_within = (max(self.timeout, contract.REALTIME_RESET_SEC)
                          if self.mode == "realtime" else self.timeout)
-        responses, asking = {}, list(indices)
+        responses, asking, silent = {}, list(indices), []
         while asking:
             self._check_alone(asking)
             futures = {i: self._reset_clients[i].call_async(Trigger.Request()) for i in asking}
-            self._spin_until(lambda: all(f.done() for f in futures.values()),
-                             lambda: "plants " + ", ".join(self.namespaces[i] for i, f in
-                                                           futures.items() if not f.done())
-                             + " (reset)", answer_within)
+            spin_while_waiting(self.executor, lambda: all(f.done() for f in futures.values()),
+                               answer_within)
             asking = []
             for i, future in futures.items():
+                if not future.done():
+                    silent.append(i)
+                    continue
                 response = future.result()
                 if response.success:
                     responses[i] = response
@@ -284,7 +348,7 @@ class RemotePlants:
                                    f"{response.message}")
             if asking:
                 spin_for(self.executor, REFUSED_RESET_RETRY_SEC)
-        return responses
+        return responses, silent
 
     def _collect(self, i, count):
         """Move plant i's new states (ticks after the last one taken) from the inbox into
@@ -327,10 +391,9 @@ class RemotePlants:
             self._publishers[i].publish(contract.pack_float64(float(voltage[i])))
         if self._commands % SHARING_CHECK_PERIOD == 0:     # while the plants tick
             self._check_alone(commanded)
-        self._spin_until(lambda: all(self._collect(i, ticks) for i in commanded),
-                         lambda: f"{self._silent(commanded, ticks)} (states after a command)")
+        answered = self._gather(commanded, ticks)
         trajectory = np.repeat(self.state[None], ticks + 1, axis=0)
-        for i in commanded:
+        for i in answered:
             trajectory[1:, i] = self._pending[i][:ticks]
             del self._pending[i][:ticks]
         if self.mode == "realtime":
@@ -341,6 +404,40 @@ class RemotePlants:
                            f"{trajectory[:, i][~np.isfinite(trajectory[:, i]).all(axis=1)][0]}")
         self.state = trajectory[-1].copy()
         return trajectory
+
+    def lost_plants(self):
+        """(N,) bool: the plants lost since their last reset (VecPlant)."""
+        return self._lost.copy()
+
+    def _gather(self, indices, count):
+        """Spin until each plant of ``indices`` holds ``count`` new states; returns those
+        that do. The others are lost: silent for ``timeout`` seconds, or (looked for once
+        GONE_CHECK_SEC has passed) their plant's process left the ROS graph."""
+        started = time.monotonic()
+        short = list(indices)
+
+        def answered_or_gone():
+            short[:] = [i for i in short if not self._collect(i, count)]
+            return not short or (time.monotonic() - started > GONE_CHECK_SEC and all(
+                self._subscriptions[i].get_publisher_count() == 0 for i in short))
+
+        spin_while_waiting(self.executor, answered_or_gone, self.timeout)
+        if short:
+            self.lost_episodes += len(short)
+            self._lose(short, f"a command ({time.monotonic() - started:.1f} s)")
+        return [i for i in indices if i not in short]
+
+    def _lose(self, indices, after):
+        """Plants ``indices`` gave no answer ``after`` something: lost, their episodes (if
+        one was under way) dropped."""
+        self._lost[list(indices)] = True
+        self._driving[list(indices)] = False
+        for i in indices:
+            self._inbox[i].clear()
+            self._pending[i].clear()
+        self.node.get_logger().warning(
+            f"{self._names(indices)}: no answer after {after}; an episode under way is "
+            "lost (dropped, never learnt from)")
 
     def _count_late_answers(self, commanded, ticks):
         """Realtime: the answer to a plant's decision state (the last state the agent took)
@@ -392,13 +489,19 @@ def parse_plants(value):
             from None
 
 
-def declare_plants(node):
-    """The ``plants`` parameter of an agent node: a string array or a comma-separated
-    string of namespaces (default ``[/cartpole]``)."""
-    from rcl_interfaces.msg import ParameterDescriptor
-    value = node.declare_parameter("plants", PLANTS_DEFAULT,
-                                   ParameterDescriptor(dynamic_typing=True)).value
-    return parse_plants(value)
+PLANTS = ParamSpec("plants", PLANTS_DEFAULT, list, minimum=1, maximum=PARTICIPANTS_MAX,
+                   description="namespaces of the plants, e.g. \"[/cartpole_0, /cartpole_1]\"")
+
+
+def checked_plants(value):
+    """The namespaces of a checked :data:`PLANTS` value, normalised; ParameterError when
+    one is not a namespace or one is named twice."""
+    plants = parse_plants(value)
+    twice = sorted({ns for ns in plants if plants.count(ns) > 1})
+    if twice:
+        raise ParameterError(f"invalid value for parameter 'plants': {twice[0]} is named "
+                             "twice; every plant must be a process of its own")
+    return plants
 
 
 def check_transport(task_id, transport):

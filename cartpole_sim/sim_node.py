@@ -22,14 +22,15 @@ from cartpole_sim.contract import unpack_float64
 from cartpole_sim.plant import SimPlant
 from cartpole_sim.ros_common.names import normalise_namespace, topic_name
 from cartpole_sim.ros_common.params import (ParameterError, ParamSpec, add_parameter_validation,
-                                            declare_parameters, parameter_help,
-                                            unknown_parameter_overrides)
+                                            declare_parameters, parameter_help)
 from cartpole_sim.ros_common.process import run_node
+from cartpole_sim.ros_common.refusals import (MALFORMED_CDR, NON_FINITE, RefusalCounter,
+                                              say_periodically)
 
 MODES = ("lockstep", "realtime")
 REALTIME_MAX_CATCH_UP = 50        # ticks a late realtime timer call may run at once
 GRAPH_CHECK_PERIOD_SEC = 1.0      # how often cmd_voltage's publishers are checked
-WARNING_PERIOD_SEC = 1.0          # rate limit of the bad-command warnings
+WARNING_PERIOD_SEC = 1.0          # rate limit of the late-realtime warning
 
 PARAMETERS = (
     ParamSpec("mode", "lockstep", str, choices=MODES, read_only=True,
@@ -42,7 +43,9 @@ PARAMETERS = (
     ParamSpec("seed", 0, int, minimum=0,
               description="seed of the reset generator, np.random.default_rng(seed)"),
     ParamSpec("max_voltage", 5.0, float, minimum=0.0, exclusive_minimum=True,
-              description="commands are clamped to +-max_voltage volts"),
+              maximum=physics.V19_MAX_VOLTAGE,
+              description="commands are clamped to +-max_voltage volts (the amplifier's "
+                          "range at most)"),
     ParamSpec("model", "quanser_v19", str, choices=physics.MODELS, read_only=True,
               description="quanser_v19 (the benchmark) or physical (centripetal sign)"),
     ParamSpec("pole", "short", str, choices=physics.POLES, read_only=True,
@@ -59,18 +62,14 @@ class SimNode(Node):
             namespace_spec = ParamSpec(
                 "namespace", self.get_namespace(), str, read_only=True,
                 description="topic prefix of joint_states, cmd_voltage, reset")
-            values = declare_parameters(self, PARAMETERS)
-            raw_namespace = declare_parameters(self, [namespace_spec])["namespace"]
+            values = declare_parameters(self, PARAMETERS + (namespace_spec,))
+            raw_namespace = values["namespace"]
             try:
                 self.plant_namespace = normalise_namespace(raw_namespace)
             except ValueError as rule:
                 raise ParameterError(
                     f"invalid value {raw_namespace!r} for parameter 'namespace'; "
                     f"valid values: {rule}") from None
-            for name in unknown_parameter_overrides(self, PARAMETERS + (namespace_spec,)):
-                self.get_logger().warning(
-                    f"unknown parameter '{name}' ignored; known: "
-                    f"{', '.join(s.name for s in PARAMETERS + (namespace_spec,))}")
             self.mode = values["mode"]
             self.hold_steps = values["hold_steps"]
             self.plant = SimPlant(values["model"], values["pole"], values["initial_state"],
@@ -79,7 +78,6 @@ class SimNode(Node):
             self._voltage = 0.0               # realtime: the voltage applied each tick
             self._pending_first_states = []   # (k, state) published after a reset's response
             self._bad_publishers = set()
-            self._last_warning = {}
             self._pack = contract.JointStateCdr().pack
 
             ns = self.plant_namespace
@@ -93,6 +91,9 @@ class SimNode(Node):
                 self._on_command_realtime
             self.create_subscription(Float64, self.command_topic, on_command,
                                      contract.COMMAND_QOS, raw=True)
+            self.refusals = RefusalCounter(self.command_topic, self.get_logger().warning,
+                                           then="0 V applied for each")
+            say_periodically(self, self.refusals)
             self.create_service(Trigger, self.reset_service, self._on_reset)
             # A cancelled zero-period timer, restarted by a reset: its callback runs after the
             # reset's service callback has returned and the executor has sent the response.
@@ -127,7 +128,7 @@ class SimNode(Node):
             voltage = self._malformed(data)
         applied = self.plant.command(voltage)
         if applied != voltage and not math.isfinite(voltage):
-            self._warn_refused(voltage)
+            self.refusals.refuse(NON_FINITE, f"{voltage!r} V")
         self.plant.hold(applied, self.hold_steps, self._emit)
 
     def _emit(self, k, x, theta, x_dot, theta_dot, voltage):
@@ -141,7 +142,7 @@ class SimNode(Node):
             voltage = self._malformed(data)
         applied = self.plant.command(voltage)
         if not math.isfinite(voltage):
-            self._warn_refused(voltage)
+            self.refusals.refuse(NON_FINITE, f"{voltage!r} V")
             voltage = 0.0
         self._held_command, self._voltage = voltage, applied
 
@@ -162,22 +163,8 @@ class SimNode(Node):
 
     def _malformed(self, data):
         """A Float64 sample too short to hold a double (a broken DDS writer): 0 V."""
-        self.plant.refused += 1
-        self._warn_once_a_second("malformed", f"refused a malformed command ({len(data)} "
-                                 f"bytes) on {self.command_topic}: applying 0 V")
+        self.refusals.refuse(MALFORMED_CDR, f"{len(data)} bytes")
         return 0.0
-
-    def _warn_refused(self, voltage):
-        self._warn_once_a_second(repr(voltage), f"refused non-finite command {voltage!r} V on "
-                                 f"{self.command_topic}: applying 0 V")
-
-    def _warn_once_a_second(self, kind, text):
-        """At most one warning per second for each kind (nan, inf, -inf, malformed)."""
-        now = time.monotonic()
-        if now - self._last_warning.get(kind, -math.inf) < WARNING_PERIOD_SEC:
-            return
-        self._last_warning[kind] = now
-        self.get_logger().warning(f"{text} ({self.plant.refused} refused so far)")
 
     # -- reset ------------------------------------------------------------------------------
     def _on_reset(self, request, response):

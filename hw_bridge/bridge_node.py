@@ -10,6 +10,8 @@ rules and the reset procedure are the ROS-free :mod:`hw_bridge.io_loop`,
 :mod:`hw_bridge.safety` and :mod:`hw_bridge.reset_procedure`.
 """
 import dataclasses
+import math
+import re
 import signal
 import struct
 import sys
@@ -27,8 +29,10 @@ from cartpole_sim import contract, physics
 from cartpole_sim.ros_common.names import normalise_namespace, topic_name
 from cartpole_sim.ros_common.params import (ParameterError, ParamSpec, StartupError,
                                             add_parameter_validation, declare_parameters,
-                                            parameter_help, parameter_overrides)
+                                            parameter_help)
 from cartpole_sim.ros_common.process import run_node
+from cartpole_sim.ros_common.refusals import (MALFORMED_CDR, NON_FINITE, RefusalCounter,
+                                              say_periodically)
 from hw_bridge.io_loop import DeviceLoop, longest_reset
 from hw_bridge.link import DEFAULT_PORT, DeviceLink, LinkError
 from hw_bridge.reset_procedure import ResetConfig
@@ -87,16 +91,6 @@ def checked_namespace(raw):
                              f"valid values: {rule}") from None
 
 
-def refuse_unknown_parameters(node, specs):
-    """A typo in a safety node's parameters is refused, not ignored."""
-    known = {spec.name for spec in specs} | {"use_sim_time"}
-    unknown = sorted(name for name in parameter_overrides(node) if name not in known
-                     and not name.startswith("qos_overrides."))
-    if unknown:
-        raise ParameterError(f"unknown parameter '{unknown[0]}'; known: "
-                             f"{', '.join(spec.name for spec in specs)}")
-
-
 class BridgeNode(LifecycleNode):
     """The ROS adapter around a :class:`DeviceLoop` (see the module docstring)."""
 
@@ -107,7 +101,6 @@ class BridgeNode(LifecycleNode):
         try:
             specs = PARAMETERS + (namespace_spec(self.get_namespace()),)
             values = declare_parameters(self, specs)
-            refuse_unknown_parameters(self, specs)
             self.values = values
             self.plant_namespace = checked_namespace(values["namespace"])
             self._sharing = contract.SharingWatch(self, self.plant_namespace)
@@ -154,6 +147,9 @@ class BridgeNode(LifecycleNode):
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.create_subscription(Float64, self.command_topic, self._on_command,
                                  contract.COMMAND_QOS, raw=True)
+        self.refusals = RefusalCounter(self.command_topic, self.get_logger().warning,
+                                       then="each is 0 V (Safety)")
+        say_periodically(self, self.refusals)
         self.create_service(SetBool, self.estop_service, self._on_estop)
         # a reset blocks for seconds: its own group, so e-stop and commands go on
         self.create_service(Trigger, self.reset_service, self._on_reset,
@@ -241,7 +237,11 @@ class BridgeNode(LifecycleNode):
         try:
             volts = contract.unpack_float64(data)
         except (struct.error, IndexError):
-            volts = float("nan")           # a broken writer: refused like NaN, 0 V
+            self.refusals.refuse(MALFORMED_CDR, f"{len(data)} bytes")
+            volts = math.nan               # a broken writer: refused like NaN, 0 V
+        else:
+            if not math.isfinite(volts):
+                self.refusals.refuse(NON_FINITE, f"{volts!r} V")
         self.safety.command(volts)
 
     def _on_estop(self, request, response):
@@ -285,6 +285,9 @@ class BridgeNode(LifecycleNode):
         state, reason = self.safety.status()
         loop = self.loop
         values = dataclasses.asdict(self.safety.counters)
+        values.update(refused_commands=self.refusals.total, **{
+            "refused_" + re.sub(r"\W+", "_", reason.lower()): count
+            for reason, count in self.refusals.counts.items()})
         values.update(state=state.value, estop=self.safety.estopped,
                       calibrated=self.safety.centre is not None, active=self._active,
                       connected=bool(loop and loop.connected))

@@ -25,20 +25,33 @@ import threading
 import time
 
 from cartpole_sim import physics, tasks
+from cartpole_sim.controller_node import CARTPOLE_TASKS
 from cartpole_sim.ros_common.domains import isolate as isolate_domain
-from cartpole_sim.ros_common.launch import (ProcessGroup, UsageError, boolean_parameter,
-                                            parse_launch_parameters, ros2_command)
+from cartpole_sim.ros_common.launch import (ProcessGroup, UsageError, parse_launch_parameters,
+                                            ros2_command)
+from cartpole_sim.ros_common.params import (EPISODES_MAX, ParameterError, ParamSpec,
+                                            check_texts, launcher_usage, refuse_unknown)
+from hw_bridge.safety import DEFAULT_MAX_VOLTAGE, VOLTAGE_CEILING
 
-OWN_PARAMETERS = {"checkpoint": "", "task": "", "episodes": "1", "hold_upright": "auto",
-                  "device_args": "", "max_voltage": "5", "record": "true", "out": "",
-                  "isolate": "true"}
 CONTROLLER_TASK = "CartpoleSwingShort-v0"
+BAG_NAME = "rehearsal.mcap"
+OWN_PARAMETERS = (
+    ParamSpec("checkpoint", "", str, description="a run directory ('': the controller)"),
+    ParamSpec("task", "", str, choices=("",) + CARTPOLE_TASKS,
+              description=f"'': {CONTROLLER_TASK}, or the checkpoint's own"),
+    ParamSpec("episodes", 1, int, minimum=1, maximum=EPISODES_MAX),
+    ParamSpec("hold_upright", "auto", str, choices=("auto", "true", "false"),
+              description="auto: for the stabilisation tasks"),
+    ParamSpec("device_args", "", str, description="more fake-device flags"),
+    ParamSpec("max_voltage", DEFAULT_MAX_VOLTAGE, float, minimum=0.0, exclusive_minimum=True,
+              maximum=VOLTAGE_CEILING, description="the bridge's"),
+    ParamSpec("record", True, bool, description=f"every topic into <out>/{BAG_NAME}"),
+    ParamSpec("out", "", str, description="'': rehearsals/<time>"),
+    ParamSpec("isolate", True, bool, description="a ROS domain of its own"),
+)
 NAMESPACE = "/cartpole"
 DEVICE_READY_TIMEOUT = 30.0
-BAG_NAME = "rehearsal.mcap"
-USAGE = ("usage: ros2 run hw_bridge rehearse [--ros-args -p checkpoint:=RUN -p task:=T "
-         "-p episodes:=N -p hold_upright:=auto|true|false -p device_args:=FLAGS "
-         "-p max_voltage:=V -p record:=true|false -p out:=DIR -p isolate:=true|false]")
+USAGE = launcher_usage("ros2 run hw_bridge rehearse", OWN_PARAMETERS)
 
 
 def free_port():
@@ -62,24 +75,22 @@ def checkpoint_task(checkpoint):
 def plan(values, port):
     """(task, isolate, {name: argv}) of the rehearsal: the device, the bridge, the
     recorder and the driver (last)."""
-    unknown = sorted(set(values) - set(OWN_PARAMETERS))
-    if unknown:
-        raise UsageError(f"unknown parameter {unknown[0]!r}; valid: {', '.join(OWN_PARAMETERS)}")
-    own = {**OWN_PARAMETERS, **values}
+    try:
+        refuse_unknown(values, OWN_PARAMETERS)
+        own = check_texts(OWN_PARAMETERS, values)
+    except ParameterError as error:
+        raise UsageError(str(error)) from None
     checkpoint = own["checkpoint"]
     if checkpoint and not os.path.exists(checkpoint):
         raise UsageError(f"no run directory or checkpoint at {checkpoint!r}")
     task = own["task"] or (checkpoint_task(checkpoint) if checkpoint else CONTROLLER_TASK)
-    if task and (task not in tasks.TASKS or tasks.TASKS[task].plant != "cartpole"):
-        raise UsageError(f"invalid value {task!r} for parameter 'task'; valid values: "
-                         + ", ".join(t for t, s in tasks.TASKS.items() if s.plant == "cartpole"))
-    if not own["episodes"].isdigit() or int(own["episodes"]) < 1:
-        raise UsageError(f"invalid value {own['episodes']!r} for parameter 'episodes'; "
-                         "valid values: an integer >= 1")
+    if task and task not in CARTPOLE_TASKS:
+        raise UsageError(f"the run at {checkpoint!r} was trained on {task}, which has no "
+                         "cart-pole plant to rehearse on")
     if own["hold_upright"] == "auto":
         hold = bool(task) and tasks.TASKS[task].start == "upright"
     else:
-        hold = boolean_parameter(own, "hold_upright")
+        hold = own["hold_upright"] == "true"
     try:
         device_flags = shlex.split(own["device_args"])
     except ValueError as error:
@@ -91,7 +102,7 @@ def plan(values, port):
         "hw_bridge", "bridge", "--ros-args", "-r", f"__ns:={NAMESPACE}", "-p", "host:=127.0.0.1",
         "-p", f"port:={port}", "-p", f"max_voltage:={own['max_voltage']}")
     out = own["out"] or os.path.join("rehearsals", time.strftime("%Y%m%d-%H%M%S"))
-    if boolean_parameter(own, "record"):
+    if own["record"]:
         processes["record"] = ros2_command(
             "rl_agent", "record", "--ros-args", "-p", f"out:={os.path.join(out, BAG_NAME)}")
     episodes = ("-p", f"episodes:={own['episodes']}")
@@ -105,7 +116,7 @@ def plan(values, port):
             "cartpole_sim", "controller", "--ros-args", "-p", f"task:={task}", *episodes,
             "-p", f"namespace:={NAMESPACE}",
             "-p", f"velocity_filter:={physics.VELOCITY_FILTER}")
-    return task, boolean_parameter(own, "isolate"), processes
+    return task, own["isolate"], processes
 
 
 class DiagnosticsWatch:
@@ -164,7 +175,7 @@ def main(argv=None):
     try:
         task, isolate, processes = plan(parse_launch_parameters(argv), port)
     except UsageError as error:
-        print(f"rehearse: error: {error}\n{USAGE}", file=sys.stderr)
+        print(f"rehearse: error: {error} (see --help)", file=sys.stderr)
         return 2
     env = dict(os.environ)
     try:

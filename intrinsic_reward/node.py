@@ -9,7 +9,9 @@ for batches whose header leaves it to the node, i.e. sends a negative scale; the
 send their own, decayed C), ``agent`` (the agent's namespace, default ``/train``),
 ``threads`` (torch threads, default 1: more only spin against the agent on a small
 machine). A malformed batch (wrong width, NaN, another method than this node's) is
-answered with an error the agent reports, and logged; the node keeps running.
+answered with an error the agent reports, and counted (one log line a second at most,
+the counts by reason: cartpole_sim.ros_common.refusals), as are samples that are no
+message of the topic's type; the node keeps running.
 """
 import io
 from collections import OrderedDict
@@ -19,8 +21,10 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
 from cartpole_sim.ros_common.names import normalise_namespace, topic_name
-from cartpole_sim.ros_common.params import ParameterError, ParamSpec, declare_parameters
+from cartpole_sim.ros_common.params import (THREADS_MAX, ParameterError, ParamSpec,
+                                            declare_parameters)
 from cartpole_sim.ros_common.process import run_node
+from cartpole_sim.ros_common.refusals import RefusalCounter, counted_subscription, say_periodically
 from intrinsic_reward import protocol
 from intrinsic_reward.methods import METHODS, IntrinsicRewarder
 
@@ -28,7 +32,8 @@ PARAMETERS = (
     ParamSpec("method", "prediction_error", str, choices=METHODS, read_only=True),
     ParamSpec("scale", 1.0, float, minimum=0.0, description="C of eq. 4.1 (see module doc)"),
     ParamSpec("agent", "/train", str, read_only=True, description="the agent's namespace"),
-    ParamSpec("threads", 1, int, minimum=1, read_only=True, description="torch threads"),
+    ParamSpec("threads", 1, int, minimum=1, maximum=THREADS_MAX, read_only=True,
+              description="torch threads (at most this machine's CPUs)"),
 )
 MAX_RUNS = 32          # models kept at once, one per agent run; the least recently used goes
 
@@ -48,31 +53,36 @@ class IntrinsicRewardNode(Node):
         self.publisher = self.create_publisher(
             Float64MultiArray, topic_name(agent, protocol.REWARDS_TOPIC),
             protocol.QUEUE_DEPTH)
-        self.create_subscription(
-            Float64MultiArray, topic_name(agent, protocol.TRANSITIONS_TOPIC),
-            self.on_transitions, protocol.QUEUE_DEPTH)
         self.state_publisher = self.create_publisher(
             UInt8MultiArray, topic_name(agent, protocol.STATE_REPLY_TOPIC), protocol.QUEUE_DEPTH)
-        self.create_subscription(
-            UInt8MultiArray, topic_name(agent, protocol.STATE_TOPIC), self.on_state,
-            protocol.QUEUE_DEPTH)
+        self.refusals = {}              # topic -> RefusalCounter
+        for msg_type, name, callback in (
+                (Float64MultiArray, protocol.TRANSITIONS_TOPIC, self.on_transitions),
+                (UInt8MultiArray, protocol.STATE_TOPIC, self.on_state)):
+            topic = topic_name(agent, name)
+            refusals = self.refusals[name] = RefusalCounter(topic, self.get_logger().warning)
+            counted_subscription(self, msg_type, topic, callback, protocol.QUEUE_DEPTH,
+                                 refusals)
+        say_periodically(self, *self.refusals.values())
         self.get_logger().info(f"ready: method={self.params['method']} agent={agent}")
 
     def on_transitions(self, msg):
-        batch_id = protocol.batch_id_of(msg)
         try:
             batch = protocol.unpack_transitions(msg)
             if batch["method"] != self.params["method"]:
                 raise protocol.ProtocolError(f"this node computes {self.params['method']}, the "
-                                             f"batch asks for {batch['method']}")
+                                             f"batch asks for {batch['method']}", "method")
             rewarder = self.model(batch)
             scale = batch["scale"] if batch["scale"] >= 0 else self.params["scale"]
             r_im, r_aug = rewarder(batch["obs"], batch["actions"], batch["next_obs"],
                                    batch["r_ex"], scale)
-            self.publisher.publish(protocol.pack_rewards(batch_id, batch["r_ex"], r_im, r_aug))
+            self.publisher.publish(protocol.pack_rewards(batch["batch_id"], batch["run_id"],
+                                                         batch["r_ex"], r_im, r_aug))
         except protocol.ProtocolError as error:
-            self.get_logger().warning(f"refused batch {batch_id}: {error}")
-            self.publisher.publish(protocol.pack_error(batch_id, str(error)))
+            batch_id, run_id = protocol.ids_of(msg.data)
+            self.refusals[protocol.TRANSITIONS_TOPIC].refuse(
+                error.reason, f"batch {batch_id} of run {run_id}: {error}")
+            self.publisher.publish(protocol.pack_error(batch_id, run_id, str(error)))
 
     def model(self, batch):
         """The model of the batch's run: made on its first batch (from a state given by a
@@ -86,16 +96,16 @@ class IntrinsicRewardNode(Node):
             if model_key != key:
                 raise protocol.ProtocolError(
                     f"run {run}: the batch's sizes, seed or normalisation differ from its "
-                    "model's")
+                    "model's", "model")
             return rewarder
         rewarder = IntrinsicRewarder(self.params["method"], key[0], key[1], seed=key[2],
                                      normalise=key[3])
         if run in self.pending:
             try:
                 rewarder.load_state_dict(self.pending.pop(run))
-            except (KeyError, ValueError, RuntimeError) as error:
+            except (KeyError, ValueError, RuntimeError, TypeError) as error:
                 raise protocol.ProtocolError(f"run {run}: its saved state does not fit "
-                                             f"the model ({error})") from None
+                                             f"the model ({error})", "model") from None
         self.models[run] = (key, rewarder)
         while len(self.models) > MAX_RUNS:
             self.models.popitem(last=False)
@@ -107,7 +117,7 @@ class IntrinsicRewardNode(Node):
         try:
             kind, run, request, payload = protocol.unpack_state_request(msg)
         except protocol.ProtocolError as error:
-            self.get_logger().warning(f"refused a state message: {error}")
+            self.refusals[protocol.STATE_TOPIC].refuse(error.reason, str(error))
             return
         try:
             if kind == "get":
@@ -121,14 +131,16 @@ class IntrinsicRewardNode(Node):
                 try:
                     state = torch.load(io.BytesIO(payload), weights_only=True)
                 except Exception as error:  # a torn or foreign payload: say why
-                    raise protocol.ProtocolError(f"unreadable state ({error})") from None
+                    raise protocol.ProtocolError(f"unreadable state ({error})",
+                                                 "state") from None
                 self.models.pop(run, None)
                 self.pending[run] = state
                 while len(self.pending) > MAX_RUNS:
                     self.pending.pop(next(iter(self.pending)))
                 reply = protocol.pack_state_reply(run, request)
         except protocol.ProtocolError as error:
-            self.get_logger().warning(f"refused {kind} of run {run}: {error}")
+            self.refusals[protocol.STATE_TOPIC].refuse(error.reason, f"{kind} of run {run}: "
+                                                       f"{error}")
             reply = protocol.pack_state_reply(run, request, error=str(error))
         self.state_publisher.publish(reply)
 

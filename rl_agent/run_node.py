@@ -14,22 +14,25 @@ import numpy as np
 import torch
 
 from cartpole_sim import physics, tasks
-from cartpole_sim.plant_client import (TRANSPORTS, check_transport, declare_plants,
+from cartpole_sim.plant_client import (PLANTS, TRANSPORTS, check_transport, checked_plants,
                                        make_task_env, timing_summary)
-from cartpole_sim.ros_common.params import ParamSpec, StartupError, declare_parameters
+from cartpole_sim.ros_common.params import (EPISODES_MAX, SEED_MAX, TIMEOUT_MAX, ParamSpec,
+                                            StartupError, declare_parameters)
 from cartpole_sim.ros_common.process import run_job
+from rl_agent import config as configs
 from rl_agent.algorithms.registry import ALGORITHM_CLASSES
 from rl_agent.algorithms.rollout import collect_episodes
+from rl_agent.recording.format import first_line
 from rl_agent.run_dir import RunDir, RunDirError, load_checkpoint_file
 
 PARAMETERS = (
     ParamSpec("checkpoint", "", str, description="run directory or checkpoint.pt"),
     ParamSpec("task", "", str, choices=("",) + tuple(tasks.TASKS),
               description="'' = the task the run was trained on"),
-    ParamSpec("episodes", 1, int, minimum=1),
-    ParamSpec("seed", 0, int, minimum=0),
+    ParamSpec("episodes", 1, int, minimum=1, maximum=EPISODES_MAX),
+    ParamSpec("seed", 0, int, minimum=0, maximum=SEED_MAX),
     ParamSpec("transport", "ros", str, choices=TRANSPORTS),
-    ParamSpec("timeout", 10.0, float, minimum=0.0, exclusive_minimum=True),
+    ParamSpec("timeout", 10.0, float, minimum=0.0, exclusive_minimum=True, maximum=TIMEOUT_MAX),
     ParamSpec("model", "quanser_v19", str, choices=physics.MODELS),
 )
 
@@ -46,20 +49,29 @@ def load_agent(checkpoint):
         raise StartupError(f"no checkpoint at {checkpoint!r} (expected {run_dir.checkpoint_file}"
                            f" and {run_dir.run_file})")
     try:
-        description = run_dir.read_description()
-        state = load_checkpoint_file(path)
+        description = run_dir.read_description(("algo", "task", "config"))
     except RunDirError as error:
         raise StartupError(str(error)) from None
-    spec = tasks.get_task(description["task"])
-    agent = ALGORITHM_CLASSES[description["algo"]](description["config"],
-                                                   spec.observation_size, 1)
-    agent.load_state_dict(state["agent"])
-    return agent, description, int(state["epoch"])
+    if description["algo"] not in ALGORITHM_CLASSES:
+        raise StartupError(f"{run_dir.run_file}: unknown algo {description['algo']!r} (this "
+                           f"version has {', '.join(ALGORITHM_CLASSES)}); choose another run")
+    try:
+        config = configs.override(description["config"], {}, run_dir.run_file)
+        spec = tasks.get_task(description["task"])
+        agent = ALGORITHM_CLASSES[description["algo"]](config, spec.observation_size, 1)
+        state = load_checkpoint_file(path, like=agent.state_dict())
+        agent.load_state_dict(state["agent"])
+    except (RunDirError, configs.ConfigError) as error:
+        raise StartupError(f"{error}; choose another checkpoint") from None
+    except (KeyError, ValueError, RuntimeError, TypeError) as error:   # what the loader refused
+        raise StartupError(f"{path}: the checkpoint does not fit the networks of its run.json "
+                           f"({first_line(error)}); choose another checkpoint") from None
+    return agent, description, state["epoch"]
 
 
 def run(node, executor):
-    params = declare_parameters(node, PARAMETERS)
-    plants = declare_plants(node)
+    params = declare_parameters(node, PARAMETERS + (PLANTS,))
+    plants = checked_plants(params["plants"])
     agent, description, epoch = load_agent(params["checkpoint"])
     task = params["task"] or description["task"]
     trained_size = tasks.get_task(description["task"]).observation_size

@@ -21,16 +21,26 @@ import sys
 
 from cartpole_sim import physics
 from cartpole_sim.ros_common.domains import isolate as isolate_domain
-from cartpole_sim.ros_common.launch import (ProcessGroup, UsageError, boolean_parameter,
-                                            parse_launch_parameters, ros2_command)
+from cartpole_sim.ros_common.launch import (ProcessGroup, UsageError, parse_launch_parameters,
+                                            ros2_command)
+from cartpole_sim.ros_common.params import (PARTICIPANTS_MAX, ParameterError, ParamSpec,
+                                            check_texts, launcher_usage)
 from rl_agent.metrics import default_run_dir
 from rl_agent.recording.topics import recorder_command
 
-OWN_PARAMETERS = {"num_plants": "2", "sim_model": "quanser_v19", "record": "true",
-                  "isolate": "true"}
+OWN_PARAMETERS = (
+    ParamSpec("num_plants", 2, int, minimum=1, maximum=PARTICIPANTS_MAX,
+              description="sims /cartpole_0 … /cartpole_{N-1}"),
+    ParamSpec("sim_model", "quanser_v19", str, choices=physics.MODELS,
+              description="the sims' physics"),
+    ParamSpec("record", True, bool, description="every topic into <out>/bags/session-<n>.mcap"),
+    ParamSpec("isolate", True, bool,
+              description="a ROS domain of its own (false: the caller's ROS_DOMAIN_ID)"),
+)
 DEFAULT_TRAIN = {"algo": "trpo", "task": "CartpoleStabShort-v0", "epochs": "20"}
-USAGE = ("usage: ros2 run rl_agent system [--ros-args -p num_plants:=N -p sim_model:=M "
-         "-p record:=true|false -p isolate:=true|false -p <train parameter>:=value ...]")
+SIM_RESTARTS = 3           # a sim that ends is started again this often (the train waits)
+USAGE = launcher_usage("ros2 run rl_agent system", OWN_PARAMETERS,
+                       "-p <train parameter>:=VALUE ...")
 
 
 def next_bag_path(out):
@@ -47,28 +57,25 @@ def commands(parameters):
     """{name: argv} of every process: the sims, the IM node when the training asks for
     intrinsic rewards over ROS, the recorder (every topic into the run's ``bags/``), and
     the train node (last)."""
-    own = {k: parameters.pop(k, default) for k, default in OWN_PARAMETERS.items()}
     try:
-        num_plants = int(own["num_plants"])
-    except ValueError:
-        num_plants = 0
-    if num_plants < 1:
-        raise UsageError(f"invalid value {own['num_plants']!r} for parameter 'num_plants'; "
-                         "valid values: an integer >= 1")
-    if own["sim_model"] not in physics.MODELS:
-        raise UsageError(f"invalid value {own['sim_model']!r} for parameter 'sim_model'; "
-                         f"valid values: {', '.join(physics.MODELS)}")
+        own = check_texts(OWN_PARAMETERS, parameters)
+    except ParameterError as error:
+        raise UsageError(str(error)) from None
+    for spec in OWN_PARAMETERS:
+        parameters.pop(spec.name, None)
     if "plants" in parameters:
-        raise UsageError("'plants' is set by the system command; use num_plants")
-    namespaces = [f"/cartpole_{i}" for i in range(num_plants)]
+        raise UsageError("parameter 'plants' is set by the system command; use num_plants")
+    if parameters.get("transport", "ros") != "ros":
+        raise UsageError("parameter 'transport' of the system is ros (its sims); for "
+                         "in-process plants run 'ros2 run rl_agent train' alone")
+    namespaces = [f"/cartpole_{i}" for i in range(own["num_plants"])]
     sims = [ros2_command("cartpole_sim", "sim", "--ros-args", "-r", f"__ns:={ns}",
                          "-p", f"model:={own['sim_model']}") for ns in namespaces]
     processes = {f"sim_{i}": argv for i, argv in enumerate(sims)}
     train_parameters = {**DEFAULT_TRAIN, **parameters, "plants": f"[{', '.join(namespaces)}]"}
     train_parameters.setdefault("out", default_run_dir(
         train_parameters["algo"], train_parameters["task"], train_parameters.get("seed", 0)))
-    isolated = boolean_parameter(own, "isolate")
-    if boolean_parameter(own, "record"):
+    if own["record"]:
         processes["record"] = recorder_command(
             next_bag_path(train_parameters["out"]),
             metadata=os.path.join(train_parameters["out"], "run.json"))
@@ -79,7 +86,7 @@ def commands(parameters):
     processes["train"] = ros2_command(
         "rl_agent", "train", "--ros-args",
         *[arg for k, v in train_parameters.items() for arg in ("-p", f"{k}:={v}")])
-    return processes, isolated
+    return processes, own["isolate"]
 
 
 def main(argv=None):
@@ -106,9 +113,24 @@ def main(argv=None):
         return check.returncode
     with ProcessGroup(env) as group:
         for name, process_argv in processes.items():
-            group.start(name, process_argv)
+            group.start(name, process_argv,
+                        restarts=SIM_RESTARTS if name.startswith("sim_") else 0)
         code = group.wait("train")
-    print(f"system: finished with exit code {code}", flush=True)
     if held is not None:
         held.close()
+    print(stop_line(group, code, processes), file=sys.stderr if code else sys.stdout,
+          flush=True)
     return code
+
+
+def stop_line(group, code, processes):
+    """The one line that says how the system ended: what died and why, what to do."""
+    if code == 0:
+        return "system: finished"
+    line = f"system: stopped: {group.reason} (exit status {code})"
+    recorder = group.processes.get("record")
+    if recorder is not None and recorder.returncode is not None and recorder.returncode < 0:
+        bag = next(a.split(":=", 1)[1] for a in processes["record"] if a.startswith("out:="))
+        line += (f"; the bag {bag} was cut off: ros2 run rl_agent recover {bag} "
+                 f"{bag[:-len('.mcap')]}-recovered.mcap keeps its complete chunks")
+    return line + "; the same command resumes the run"

@@ -11,13 +11,17 @@ mode); on realtime plants each epoch counts its deadline misses (docs/realtime.m
 Progress is printed per epoch and published on ``~/metrics/epoch`` (Float64MultiArray,
 fields ``rl_agent.metrics.EPOCH_FIELDS``).
 """
+import os
+
 import torch
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from cartpole_sim import physics, tasks
-from cartpole_sim.plant_client import TRANSPORTS, check_transport, declare_plants, make_task_env
-from cartpole_sim.ros_common.params import (ParameterError, ParamSpec, StartupError,
-                                            declare_parameters, parameter_overrides)
+from cartpole_sim.plant_client import (PLANTS, TRANSPORTS, check_transport, checked_plants,
+                                       make_task_env)
+from cartpole_sim.ros_common.params import (SEED_MAX, THREADS_MAX, TIMEOUT_MAX, ParameterError,
+                                            ParamSpec, StartupError, declare_parameters,
+                                            parameter_overrides)
 from cartpole_sim.ros_common.process import JobError, run_job
 from rl_agent import config as configs
 from rl_agent.algorithms.registry import ALGORITHM_CLASSES, ON_POLICY
@@ -27,16 +31,21 @@ from rl_agent.metrics import EPOCH_FIELDS, default_run_dir
 from rl_agent.run_dir import RunDir, RunDirError
 from rl_agent.trainer import Trainer
 
+EPOCHS_MAX = 100_000      # the thesis trains a few thousand at most; more is a typo
+
 PARAMETERS = (
     ParamSpec("algo", "trpo", str, choices=tuple(ALGORITHM_CLASSES)),
     ParamSpec("task", "CartpoleStabShort-v0", str, choices=tuple(tasks.TASKS)),
     ParamSpec("config", "", str, description="config name or YAML path; '' = thesis default"),
-    ParamSpec("epochs", 0, int, minimum=0, description="0 = the config's max_episodes"),
-    ParamSpec("seed", 0, int, minimum=0),
+    ParamSpec("epochs", 0, int, minimum=0, maximum=EPOCHS_MAX,
+              description="0 = the config's max_episodes"),
+    ParamSpec("seed", 0, int, minimum=0, maximum=SEED_MAX),
     ParamSpec("transport", "ros", str, choices=TRANSPORTS),
     ParamSpec("out", "", str, description="run directory; '' = runs/<algo>-<task>-seed<seed>"),
-    ParamSpec("timeout", 10.0, float, minimum=0.0, exclusive_minimum=True),
-    ParamSpec("threads", 1, int, minimum=1, description="torch threads"),
+    ParamSpec("timeout", 10.0, float, minimum=0.0, exclusive_minimum=True, maximum=TIMEOUT_MAX,
+              description="s a plant or the IM node may stay silent"),
+    ParamSpec("threads", 1, int, minimum=1, maximum=THREADS_MAX,
+              description="torch threads (at most this machine's CPUs)"),
     ParamSpec("model", "quanser_v19", str, choices=physics.MODELS,
               description="physics of local plants (transport:=local)"),
     ParamSpec("intrinsic", "none", str, choices=INTRINSIC_CHOICES),
@@ -56,17 +65,18 @@ PARAMETERS = (
 )
 
 
-def config_overrides(node, known):
-    """``-p key:=value`` parameters that are config keys; others are errors."""
-    overrides = {}
-    for name, parameter in parameter_overrides(node).items():
-        if name in known or name == "use_sim_time" or name.startswith("qos_overrides."):
-            continue
-        if name not in configs.SCHEMA:
-            raise ParameterError(f"unknown parameter '{name}'; valid: {', '.join(sorted(known))}"
-                                 " or a config key (see config/*.yaml)")
-        overrides[name] = parameter.value
-    return overrides
+def config_overrides(node):
+    """{key: value} of the ``-p key:=value`` parameters that are config keys."""
+    return {name: parameter.value for name, parameter in parameter_overrides(node).items()
+            if name in configs.SCHEMA}
+
+
+def checked_out(out):
+    """The run directory ``out`` names; ParameterError when it is a file."""
+    if os.path.isfile(out):
+        raise ParameterError(f"invalid value {out!r} for parameter 'out': it is a file, not a "
+                             "run directory; choose another 'out'")
+    return out
 
 
 RESEED_STRIDE = 1_000_003    # plant seeds of a resumed run: seed + stride · epochs done
@@ -125,12 +135,13 @@ def check_combinations(params):
 
 def train(node, executor):
     # Everything is checked before anything is written or contacted.
-    params = declare_parameters(node, PARAMETERS)
-    plants = declare_plants(node)
-    known = {spec.name for spec in PARAMETERS} | {"plants"}
-    config = load_config(params["algo"], params["config"], config_overrides(node, known))
+    params = declare_parameters(node, PARAMETERS + (PLANTS,), also_known=configs.SCHEMA,
+                                also_known_is="a config key (see config/*.yaml)")
+    plants = checked_plants(params.pop("plants"))
+    config = load_config(params["algo"], params["config"], config_overrides(node))
     check_combinations(params)
-    out = params["out"] or default_run_dir(params["algo"], params["task"], params["seed"])
+    out = checked_out(params["out"] or default_run_dir(params["algo"], params["task"],
+                                                       params["seed"]))
     epochs = params["epochs"] or config["max_episodes"]
     run_dir = RunDir(out)
     description = {"algo": params["algo"], "task": params["task"], "config": config,

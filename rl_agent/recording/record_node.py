@@ -20,8 +20,7 @@ from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
 from cartpole_sim.ros_common.environment import add_profiles
 from cartpole_sim.ros_common.params import (ParameterError, ParamSpec, StartupError,
-                                            declare_parameters, parameter_help,
-                                            unknown_parameter_overrides)
+                                            declare_parameters, parameter_help)
 from cartpole_sim.ros_common.process import make_executor, run_node
 from rl_agent.metrics import EPOCH_FIELDS
 from rl_agent.recording.definitions import header_stamp_ns, starts_with_header
@@ -91,11 +90,8 @@ class RecordNode(Node):
         self.writer = None
         self._metadata_timer = None   # polls for a metadata file that is not there yet
         try:
-            values = declare_parameters(self, PARAMETERS)
+            values = declare_parameters(self, PARAMETERS, also_known=("topics",))
             names = declare_topics(self)
-            for name in unknown_parameter_overrides(
-                    self, PARAMETERS + (ParamSpec("topics", "", str),)):
-                self.get_logger().warning(f"unknown parameter '{name}' ignored")
             try:
                 self.selection = TopicFilter(names, values["regex"])
             except ValueError as error:

@@ -14,7 +14,8 @@ import time
 from rclpy.duration import Duration
 from rclpy.qos import ReliabilityPolicy
 
-from cartpole_sim.ros_common.params import ParameterError, ParamSpec, declare_parameters
+from cartpole_sim.ros_common.params import (PARTICIPANTS_MAX, TIMEOUT_MAX, ParameterError,
+                                            ParamSpec, declare_parameters)
 from cartpole_sim.ros_common.process import JobError, run_job
 from rl_agent.recording.format import MESSAGE_ENCODING, BagError
 from rl_agent.recording.reader import BagReader
@@ -22,15 +23,16 @@ from rl_agent.recording.topics import TopicFilter, adapted_qos, declare_topics, 
 
 REPLAY_QOS_DEPTH = 1000
 ACK_BATCH = 200                  # messages per topic between waits for acknowledgements
+RATE_MAX = 1000.0                # faster than this is as fast as possible (rate 0)
 
 PARAMETERS = (
     ParamSpec("bag", "", str, description="the bag (.mcap) to play"),
-    ParamSpec("rate", 1.0, float, minimum=0.0,
+    ParamSpec("rate", 1.0, float, minimum=0.0, maximum=RATE_MAX,
               description="speed factor of the recorded timing; 0: as fast as possible"),
     ParamSpec("regex", "", str, description="also play the topics it fully matches"),
-    ParamSpec("wait_for_subscribers", 0, int, minimum=0,
+    ParamSpec("wait_for_subscribers", 0, int, minimum=0, maximum=PARTICIPANTS_MAX,
               description="wait until every played topic has this many subscribers"),
-    ParamSpec("timeout", 10.0, float, minimum=0.0, exclusive_minimum=True,
+    ParamSpec("timeout", 10.0, float, minimum=0.0, exclusive_minimum=True, maximum=TIMEOUT_MAX,
               description="s to wait for subscribers and acknowledgements"),
 )
 
@@ -119,7 +121,7 @@ def _topic_list(reader):
 
 
 def replay(node, executor):
-    params = declare_parameters(node, PARAMETERS)
+    params = declare_parameters(node, PARAMETERS, also_known=("topics",))
     names = declare_topics(node)
     if not params["bag"]:
         raise ParameterError("parameter 'bag' is required: the bag to play, "
