@@ -309,8 +309,9 @@ def read_yaml(path):
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as error:
-        raise ConfigError(f"{path}: not UTF-8 text (byte {data[error.start]:#04x} at offset "
-                          f"{error.start}); save it as UTF-8") from None
+        line = data.count(b"\n", 0, error.start) + 1
+        raise ConfigError(f"{path}: not UTF-8 text (byte {data[error.start]:#04x} on line "
+                          f"{line}, offset {error.start}); save it as UTF-8") from None
     try:
         return yaml.load(text, Loader=_Loader)
     except ConfigError as error:

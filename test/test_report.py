@@ -171,8 +171,9 @@ def test_grid_file_errors_name_the_key(tmp_path):
 def test_a_grid_with_a_bad_combination_stops_before_writing_anything(tmp_path):
     error = _refused_grid(tmp_path, "train_v_iters: 3}",
                           "train_v_iters: 3, intrinsic_value: separate}")
-    assert "run trpo-none-CartpoleStabShort-v0-seed0: train: error: intrinsic_value:=" \
-        "separate needs an intrinsic method" in error
+    assert error.startswith(f"experiment: error: {tmp_path / 'grid.yaml'}: run trpo-none-"
+                            "CartpoleStabShort-v0-seed0: intrinsic_value:=separate needs an "
+                            "intrinsic method")
 
 
 def test_a_grid_listing_a_cell_twice_is_refused(tmp_path):

@@ -17,9 +17,11 @@ Each combination runs ``ros2 run rl_agent train … -p transport:=local``. A run
 metrics already hold ``epochs`` epochs is skipped; any other (never started, killed,
 crashed) is started again and resumes from its checkpoint; a failing run is retried once.
 One status line per change shows the grid's progress; the report goes to ``<out>/report``.
-Before anything is written, one pending run of each algorithm and intrinsic method is
-checked by the train node itself (``-p check:=true``): a bad config override or train
-parameter stops the grid with the train node's message.
+Before anything is written, the whole grid is checked (:func:`load_grid`): the file
+(UTF-8 YAML, no duplicated keys), every key's type and range, the seeds against the train
+node's seed parameter, and every run's train parameters and config overrides with the
+train node's own checks, in-process; then :func:`check_runs` starts the train node itself
+on a few runs (``-p check:=true``) for what only it can check.
 """
 import itertools
 import os
@@ -30,20 +32,24 @@ import sys
 import threading
 import time
 
-import yaml
-
 from cartpole_sim import tasks
 from cartpole_sim.ros_common.launch import ros2_command, start_child
+from cartpole_sim.ros_common.params import ParameterError, StartupError
 from rl_agent import config as configs
 from rl_agent.analysis.report import load_run, write_report
 from rl_agent.intrinsic import INTRINSIC_CHOICES
 from rl_agent.run_dir import RunDir
+from rl_agent.train_node import PARAMETERS, check_combinations, load_config
 
 GRID_KEYS = {"out": str, "algorithms": list, "intrinsic": list, "tasks": list, "seeds": list,
              "epochs": int, "parallel": int, "plants": int, "train": dict, "config": dict}
+TYPE_WORDS = {str: "a string", list: "a list", int: "an integer", dict: "a mapping"}
 REQUIRED = ("out", "algorithms", "tasks", "seeds", "epochs")
+COUNTS_MAX = {"parallel": 64, "plants": 64}    # processes at once; in-process plants per run
 EPOCH_LINE = re.compile(r"^epoch (\d+)/(\d+)")
 RETRIES = 1
+ROS_INT = (-2**63, 2**63 - 1)                 # what an integer ROS parameter holds
+SPECS = {spec.name: spec for spec in PARAMETERS}
 
 
 class GridError(ValueError):
@@ -51,21 +57,19 @@ class GridError(ValueError):
 
 
 def load_grid(path):
-    """The validated grid of a YAML file; GridError naming the file and key otherwise."""
+    """The validated grid of a YAML file, every run checked (:func:`check_cells`); a
+    one-line GridError naming the file and what is wrong otherwise."""
     try:
-        with open(path, encoding="utf-8") as handle:
-            grid = yaml.safe_load(handle)
-    except OSError as error:
-        raise GridError(f"{path}: cannot read: {error.strerror}") from None
-    except yaml.YAMLError as error:
-        raise GridError(f"{path}: not valid YAML: {error}") from None
+        grid = configs.read_yaml(path)
+    except configs.ConfigError as error:
+        raise GridError(str(error)) from None
     if not isinstance(grid, dict):
         raise GridError(f"{path}: expected a mapping with keys {', '.join(GRID_KEYS)}")
     for key, value in grid.items():
         if key not in GRID_KEYS:
-            raise GridError(f"{path}: unknown key '{key}' (valid: {', '.join(GRID_KEYS)})")
+            raise GridError(f"{path}: unknown key {key!r} (valid: {', '.join(GRID_KEYS)})")
         if not isinstance(value, GRID_KEYS[key]) or isinstance(value, bool):
-            raise GridError(f"{path}: key '{key}' must be a {GRID_KEYS[key].__name__}")
+            raise GridError(f"{path}: key '{key}' must be {TYPE_WORDS[GRID_KEYS[key]]}")
     missing = [k for k in REQUIRED if k not in grid]
     if missing:
         raise GridError(f"{path}: missing key(s) {', '.join(missing)}")
@@ -76,34 +80,88 @@ def load_grid(path):
     grid.setdefault("config", {})
     choices = {"algorithms": configs.ALGORITHMS, "tasks": tuple(tasks.TASKS),
                "intrinsic": INTRINSIC_CHOICES}
-    for key, valid in choices.items():
-        for value in grid[key]:
-            if value not in valid:
-                raise GridError(f"{path}: {key} has {value!r}; valid: {', '.join(valid)}")
     for key in ("algorithms", "intrinsic", "tasks", "seeds"):
+        if not grid[key]:
+            raise GridError(f"{path}: {key} lists nothing; name at least one")
+        for value in grid[key]:
+            if key in choices and value not in choices[key]:
+                raise GridError(f"{path}: {key} has {value!r}; valid: {', '.join(choices[key])}")
         repeated = sorted({str(v) for v in grid[key] if grid[key].count(v) > 1})
         if repeated:       # the same cell twice would be two writers of one run directory
             raise GridError(f"{path}: {key} lists {', '.join(repeated)} more than once")
-    if grid["epochs"] < 1 or grid["parallel"] < 1 or grid["plants"] < 1:
-        raise GridError(f"{path}: epochs, parallel and plants must be >= 1")
+    for seed in grid["seeds"]:
+        try:
+            SPECS["seed"].check(seed)
+        except ParameterError as error:
+            raise GridError(f"{path}: seeds: {error}") from None
+    for key, most in {"epochs": None, **COUNTS_MAX}.items():
+        if grid[key] < 1 or (most is not None and grid[key] > most):
+            raise GridError(f"{path}: key '{key}' must be at least 1"
+                            + (f" and at most {most}" if most else "") + f" (got {grid[key]})")
+    for algo, overrides in grid["config"].items():
+        if algo not in configs.ALGORITHMS:
+            raise GridError(f"{path}: config has {algo!r}; valid: {', '.join(configs.ALGORITHMS)}")
+        if not isinstance(overrides, dict):
+            raise GridError(f"{path}: config of {algo} must be a mapping of config keys, e.g. "
+                            f"config: {{{algo}: {{gamma: 0.99}}}}")
     grid["out"] = os.path.join(os.path.dirname(os.path.abspath(path)), grid["out"])
+    check_cells(grid, path)
     return grid
+
+
+def cell_parameters(grid, algo, intrinsic, task, seed):
+    """The train parameters the grid itself sets for one run (``train`` may not)."""
+    name = f"{algo}-{intrinsic}-{task}-seed{seed}"
+    return name, {"algo": algo, "task": task, "seed": seed, "epochs": grid["epochs"],
+                  "intrinsic": intrinsic, "intrinsic_transport": "local",
+                  "transport": "local", "plants": [f"/p{i}" for i in range(grid["plants"])],
+                  "out": os.path.join(grid["out"], name)}
 
 
 def combinations(grid):
     """(name, train parameters) of every run of the grid."""
     runs = []
-    for algo, intrinsic, task, seed in itertools.product(
-            grid["algorithms"], grid["intrinsic"], grid["tasks"], grid["seeds"]):
-        name = f"{algo}-{intrinsic}-{task}-seed{seed}"
-        plants = "[" + ", ".join(f"/p{i}" for i in range(grid["plants"])) + "]"
-        params = {"algo": algo, "task": task, "seed": seed, "epochs": grid["epochs"],
-                  "intrinsic": intrinsic, "intrinsic_transport": "local",
-                  "transport": "local", "plants": plants,
-                  "out": os.path.join(grid["out"], name), **grid["train"],
-                  **grid["config"].get(algo, {})}
-        runs.append((name, params))
+    for cell in itertools.product(grid["algorithms"], grid["intrinsic"], grid["tasks"],
+                                  grid["seeds"]):
+        name, params = cell_parameters(grid, *cell)
+        runs.append((name, {**params, **grid["train"], **grid["config"].get(cell[0], {})}))
     return runs
+
+
+def check_cells(grid, path):
+    """GridError naming the file and the run unless every run's train parameters and
+    config overrides pass the train node's own checks (its parameter specs,
+    ``load_config`` and ``check_combinations``), in-process."""
+    first = (grid[key][0] for key in ("algorithms", "intrinsic", "tasks", "seeds"))
+    _, owned = cell_parameters(grid, *first)
+    taken = sorted(set(grid["train"]) & (set(owned) | {"check"}))
+    if taken:
+        raise GridError(f"{path}: train sets {', '.join(taken)}; the grid sets that itself "
+                        "for every run")
+    loaded = set()             # identical (algo, config, overrides) are loaded once
+    for name, params in combinations(grid):
+        try:
+            unknown = sorted(str(k) for k in params if k not in SPECS and k not in owned
+                             and k not in configs.SCHEMA)
+            if unknown:
+                raise ParameterError(f"unknown parameter '{unknown[0]}'; valid: "
+                                     f"{', '.join(SPECS)} or a config key (see config/*.yaml)")
+            huge = [k for k, v in params.items()
+                    if any(type(x) is int and not ROS_INT[0] <= x <= ROS_INT[1]
+                           for x in (v if isinstance(v, list) else [v]))]
+            if huge:
+                raise ParameterError(f"parameter '{huge[0]}' holds an integer beyond 64 bits, "
+                                     "more than a ROS parameter can carry")
+            checked = {spec.name: spec.check(params.get(spec.name, spec.default))
+                       for spec in PARAMETERS}
+            overrides = {k: v for k, v in params.items() if k in configs.SCHEMA}
+            key = repr((checked["algo"], checked["config"], overrides))
+            if key not in loaded:
+                load_config(checked["algo"], checked["config"], overrides)
+                loaded.add(key)
+            check_combinations(checked)
+        except StartupError as error:
+            raise GridError(f"{path}: run {name}: {error}") from None
 
 
 def finished(params):
@@ -111,16 +169,31 @@ def finished(params):
     return len(rows) >= params["epochs"]
 
 
+def _ros_text(value):
+    """``value`` as ROS reads it back from ``-p name:=text``."""
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, list):
+        return "[" + ", ".join(_ros_text(item) for item in value) + "]"
+    return str(value)
+
+
 def train_command(params):
-    args = [a for k, v in params.items() for a in ("-p", f"{k}:={v}")]
+    args = [a for k, v in params.items() for a in ("-p", f"{k}:={_ros_text(v)}")]
     return ros2_command("rl_agent", "train", "--ros-args", *args)
 
 
 def check_runs(runs, parallel):
     """GridError with the train node's own message unless one run of every (algorithm,
-    intrinsic method) pair among ``runs`` passes ``train -p check:=true`` (writes nothing)."""
+    intrinsic method) pair among ``runs`` passes ``train -p check:=true`` (writes nothing).
+
+    :func:`load_grid` has checked every run's parameters already; this adds what only the
+    train node itself can check: the parameters as ROS reads them from the command line,
+    and the run directory (a resumed run's ``run.json`` and checkpoint against its
+    parameters, e.g. after the grid's config was edited), so a resumed run is preferred
+    as the representative."""
     representatives = {}
-    for name, params in runs:
+    for name, params in sorted(runs, key=lambda run: not os.path.isdir(run[1]["out"])):
         representatives.setdefault((params["algo"], params["intrinsic"]), (name, params))
 
     def check(run):
