@@ -34,6 +34,12 @@ class VecPlant(Protocol):
         trajectory: the state before the first tick, then after every tick. ``active``
         (N,) bool may say which plants matter (the others' rows are meaningless)."""
 
+    def lost_plants(self) -> np.ndarray:
+        """(N,) bool: the plants that stopped answering in an :meth:`advance` since their
+        last reset (a crashed sim, a bridge without its link). Their rows are meaningless
+        and their episodes are lost; a :meth:`reset` of a lost plant waits for it to come
+        back."""
+
     def random_state(self) -> Optional[list]:
         """The start generators' states for a checkpoint; None when they live elsewhere."""
 
@@ -49,6 +55,7 @@ class LocalCartpolePlant(physics.CartpoleBatch):
     def __init__(self, num_envs, seed=0, params=None):
         super().__init__(num_envs, params)
         self.rngs = [np.random.default_rng(seed + i) for i in range(num_envs)]
+        self._never_lost = np.zeros(num_envs, dtype=bool)
 
     def reset(self, indices, start):
         """New episodes for plants ``indices``; returns their (len, 4) initial states."""
@@ -76,6 +83,10 @@ class LocalCartpolePlant(physics.CartpoleBatch):
             trajectory[k, :, 0], trajectory[k, :, 1] = self.x, self.theta
             trajectory[k, :, 2], trajectory[k, :, 3] = self.x_dot, self.theta_dot
         return trajectory
+
+    def lost_plants(self):
+        """In-process plants never stop answering."""
+        return self._never_lost
 
     def random_state(self):
         return [rng.bit_generator.state for rng in self.rngs]

@@ -17,24 +17,21 @@ import time
 from collections import deque
 
 import numpy as np
-from rcl_interfaces.srv import GetParameters, ListParameters, SetParameters
+from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 from cartpole_sim import contract, tasks
+from cartpole_sim.plant_parameters import PlantParameters, PlantTimeoutError, wait_for_plants
 from cartpole_sim.ros_common.names import normalise_namespace, topic_name
 from cartpole_sim.ros_common.params import PARTICIPANTS_MAX, ParameterError, ParamSpec
 from cartpole_sim.ros_common.process import JobError
 from cartpole_sim.ros_common.waiting import spin_for, spin_until, spin_while_waiting
 
 TRANSPORTS = ("ros", "local")      # plants over ROS, or the same number in-process
-MODES = ("lockstep", "realtime")    # a plant's read-only `mode` parameter (DESIGN §3)
-PARAMETER_SERVICES = {"set_parameters": SetParameters, "get_parameters": GetParameters,
-                      "list_parameters": ListParameters}
 PLANTS_DEFAULT = ["/cartpole"]
-PARAMETER_RESEND_SEC = 2.0          # a parameter request unanswered this long is sent again
 SHARING_CHECK_PERIOD = 20           # commands between checks that each plant is alone
 # A killed process's endpoints stay in the ROS graph until its DDS participant lease ends
 # (Fast DDS: 20 s), e.g. a resumed run's own killed predecessor: at connect, a sharing
@@ -44,10 +41,6 @@ REFUSED_RESET_RETRY_SEC = 0.5       # between resets a plant refused as shared
 RESET_ATTEMPTS = 3                  # resets of a plant that does not answer, recovering it
 GONE_CHECK_SEC = 0.5                # waiting this long for states, look for a process gone
 RECOVERY_SEED_STRIDE = 7_919        # a plant configured again gets seed + i + stride · k
-
-
-class PlantTimeoutError(JobError):
-    """A plant did not answer within the timeout."""
 
 
 class RemotePlants:
@@ -91,21 +84,13 @@ class RemotePlants:
         self._reset_clients = [node.create_client(
             Trigger, topic_name(ns, contract.RESET_SERVICE))
             for ns in self.namespaces]
-        self._parameter_clients = None
+        self._parameters = PlantParameters(node, executor, self.namespaces, self.timeout)
         self._commands = 0
 
     # -- connection -----------------------------------------------------------------------
     def _spin_until(self, done, what, timeout=None):
-        """Spin until ``done()``; PlantTimeoutError naming ``what`` (a string, or a
-        callable giving one at that moment) after ``timeout`` seconds (default: the
-        plants' ``timeout``)."""
-        timeout = self.timeout if timeout is None else timeout
-
-        def timed_out():
-            return PlantTimeoutError(
-                f"{what() if callable(what) else what}: no answer within {timeout:g} s "
-                "(is the sim or bridge running, in this ROS_DOMAIN_ID?)")
-        spin_until(self.executor, done, timeout, timed_out)
+        """:func:`wait_for_plants` with the plants' ``timeout`` unless told otherwise."""
+        wait_for_plants(self.executor, done, what, self.timeout if timeout is None else timeout)
 
     def _silent(self, indices, expected):
         """'plant /a, /b' of the plants in ``indices`` whose inbox holds < ``expected``."""
@@ -120,39 +105,10 @@ class RemotePlants:
                              and publisher.get_subscription_count() > 0
                              and subscription.get_publisher_count() > 0,
                              f"plant {ns}")
-        self._parameter_clients = []
-        for ns in self.namespaces:
-            node = self._parameter_node(ns)
-            self._parameter_clients.append({
-                name: self.node.create_client(kind, f"{node}/{name}")
-                for name, kind in PARAMETER_SERVICES.items()})
-        for ns, clients in zip(self.namespaces, self._parameter_clients):
-            self._spin_until(lambda: all(c.service_is_ready() for c in clients.values()),
-                             f"plant {ns}: its parameter services")
+        self._parameters.connect()
         self._settle_sharing()
-        self._read_mode()
+        self.mode, self._declared = self._parameters.read_mode()
         return self
-
-    def _read_mode(self):
-        """``mode`` and the declared parameter names of every plant."""
-        everything = {i: ListParameters.Request() for i in range(self.num_envs)}
-        self._declared = [set(answer.result.names) for answer in
-                          self._call_each("list_parameters", everything, "listing parameters")]
-        for ns, names in zip(self.namespaces, self._declared):
-            if "mode" not in names:
-                raise JobError(f"plant {ns} declares no 'mode' parameter (a plant of DESIGN §3 "
-                               f"has one of {', '.join(MODES)})")
-        ask = {i: GetParameters.Request(names=["mode"]) for i in range(self.num_envs)}
-        modes = [answer.values[0].string_value for answer in
-                 self._call_each("get_parameters", ask, "reading mode")]
-        for ns, value in zip(self.namespaces, modes):
-            if value not in MODES:
-                raise JobError(f"plant {ns} has mode {value!r}; known: {', '.join(MODES)}")
-        if len(set(modes)) > 1:
-            raise JobError("plants of both modes in one run (" + ", ".join(
-                f"{ns} {value}" for ns, value in zip(self.namespaces, modes)) + "); drive "
-                "lockstep and realtime plants in separate runs")
-        self.mode = modes[0]
 
     def _settle_sharing(self, indices=None):
         """Wait until every plant (of ``indices``) is alone (up to SHARING_SETTLE_SEC),
@@ -183,47 +139,6 @@ class RemotePlants:
             if problem is not None:
                 raise JobError(f"plant {self.namespaces[i]}: {problem}")
 
-    def _parameter_node(self, namespace):
-        """``<namespace>/<node>``, the plant node (sim or bridge) living in ``namespace``
-        (the owner of a ``set_parameters`` service there), once the ROS graph lists it."""
-        found = []
-
-        def lookup():
-            for service, _ in self.node.get_service_names_and_types():
-                head, _, tail = service.rpartition("/")
-                if tail == "set_parameters" and head.rpartition("/")[0] == namespace:
-                    found.append(head)
-                    return True
-            return False
-
-        self._spin_until(lookup, f"plant {namespace}: a node with parameters in {namespace}")
-        return found[0]
-
-    def _call_each(self, service, requests, what):
-        """Call parameter ``service`` of plant i with ``requests[i]``; the responses in
-        plant order. A service's first response can be lost to discovery (the server may
-        not know the client's response reader yet, though the client sees the server): the
-        same request is sent again every PARAMETER_RESEND_SEC until one answer comes, so
-        a request must be one that may be served twice."""
-        clients = {i: self._parameter_clients[i][service] for i in requests}
-        calls = {i: [clients[i].call_async(r)] for i, r in requests.items()}
-        resend_at = [time.monotonic() + PARAMETER_RESEND_SEC]
-
-        def answered(i):
-            return next((f for f in calls[i] if f.done()), None)
-
-        def all_answered():
-            if time.monotonic() >= resend_at[0]:
-                resend_at[0] += PARAMETER_RESEND_SEC
-                for i in calls:
-                    if answered(i) is None:
-                        calls[i].append(clients[i].call_async(requests[i]))
-            return all(answered(i) is not None for i in calls)
-
-        self._spin_until(all_answered, lambda: "plants " + ", ".join(
-            self.namespaces[i] for i in calls if answered(i) is None) + f" ({what})")
-        return [answered(i).result() for i in sorted(requests)]
-
     def configure(self, initial_state, hold_steps, seed=None):
         """Set every plant's ``initial_state`` (the task's start); ``hold_steps`` (the action
         repeat) is the plant's in lockstep, so one command returns one action's ticks, and
@@ -250,7 +165,7 @@ class RemotePlants:
             requests[i] = SetParameters.Request(
                 parameters=[p.to_parameter_msg() for p in parameters])
         # Setting the same values twice before any reset changes nothing, the reseed included.
-        for i, answer in zip(sorted(requests), self._call_each(
+        for i, answer in zip(sorted(requests), self._parameters.call_each(
                 "set_parameters", requests, "setting parameters")):
             for result in answer.results:
                 if not result.successful:
@@ -470,9 +385,9 @@ class RemotePlants:
             self.node.destroy_publisher(entity)
         for entity in self._subscriptions:
             self.node.destroy_subscription(entity)
-        for entity in self._reset_clients + [client for clients in self._parameter_clients or []
-                                             for client in clients.values()]:
+        for entity in self._reset_clients:
             self.node.destroy_client(entity)
+        self._parameters.destroy()
 
 
 def parse_plants(value):

@@ -146,8 +146,10 @@ class VecTaskEnv:
 
     ``step(action)`` returns ``(obs, reward, terminated, truncated, info)`` with ``info``
     holding ``shadow_reward`` (the dense 1 − cos θ summed over the same ticks, thesis
-    figures 7.6 and C.2) and ``ticks`` (physics ticks that count this step per env: an
-    episode that ends within an action repeat ends at that tick).
+    figures 7.6 and C.2), ``ticks`` (physics ticks that count this step per env: an
+    episode that ends within an action repeat ends at that tick) and ``lost`` (envs whose
+    plant stopped answering: their episode is lost, never to be learnt from; resetting
+    them waits for the plant to come back).
 
     Cart-pole tasks drive a :class:`~cartpole_sim.plant.VecPlant` ``plant`` (default
     in-process :class:`~cartpole_sim.plant.LocalCartpolePlant` s; sims or bridges reached
@@ -219,6 +221,9 @@ class VecTaskEnv:
         rules on every post-tick state, truncation when the horizon is reached."""
         spec, repeat = self.spec, self.spec.action_repeat
         trajectory = self.plant.advance(action, repeat, active)
+        lost = self.plant.lost_plants()
+        if lost.any():          # a lost plant's rows are meaningless: it stands still
+            trajectory[:, lost] = self.state[lost]
         before, after = trajectory[:-1], trajectory[1:]             # (repeat, N, 4) each
         ends = cartpole_end(after[..., 0], after[..., 1], after[..., 3], spec.fall_ends_episode)
         tick_number = self.elapsed + np.arange(1, repeat + 1)[:, None]
@@ -236,7 +241,7 @@ class VecTaskEnv:
         terminated = ends[last, envs]
         truncated = ~terminated & (self.elapsed >= HORIZON_TICKS)
         return self.observation(), reward, terminated, truncated, {
-            "shadow_reward": shadow, "ticks": ticks}
+            "shadow_reward": shadow, "ticks": ticks, "lost": lost}
 
     def _step_pendulum(self, action):
         reward = -physics.pendulum_cost(self.theta, self.theta_dot, action)
@@ -245,4 +250,5 @@ class VecTaskEnv:
         terminated = np.zeros(self.num_envs, dtype=bool)
         truncated = self.elapsed >= physics.PENDULUM_STEPS
         return self.observation(), reward, terminated, truncated, {
-            "shadow_reward": reward.copy(), "ticks": np.ones(self.num_envs, dtype=np.int64)}
+            "shadow_reward": reward.copy(), "ticks": np.ones(self.num_envs, dtype=np.int64),
+            "lost": np.zeros(self.num_envs, dtype=bool)}

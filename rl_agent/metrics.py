@@ -25,6 +25,7 @@ EPOCH_FIELDS = (
     "wall_time",             # s since the run started (summed over resumed sessions)
     "deadline_misses",       # realtime plants: answers sent after the period (0 otherwise)
     "state_gaps",            # realtime plants: ticks whose state never arrived (0 otherwise)
+    "lost_episodes",         # plants over ROS: episodes dropped, their plant stopped answering
 )
 
 

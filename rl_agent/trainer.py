@@ -52,10 +52,12 @@ class Agent(Protocol):
 @runtime_checkable
 class PlantTiming(Protocol):
     """What plants driven in real time count, cumulatively (``plant_client.RemotePlants``;
-    both stay 0 in lockstep): the epoch row reports the growth of each over the epoch."""
+    both stay 0 in lockstep) and what plants over ROS lose: the epoch row reports the
+    growth of each over the epoch."""
 
     deadline_misses: int    # answers sent after the plant's next decision state had arrived
     state_gaps: int         # plant ticks whose state never reached the agent
+    lost_episodes: int      # episodes dropped because their plant stopped answering
 
 
 def format_duration(seconds):
@@ -139,7 +141,8 @@ class Trainer:
                 self.agent.intrinsic.set_epoch(self.epoch)
             try:          # a non-finite number stops the run: the last good checkpoint stays
                 result = self.agent.run_epoch(self.env)
-                misses, gaps = np.subtract(self._timing_counts(), counts_before).tolist()
+                misses, gaps, lost = np.subtract(self._timing_counts(),
+                                                 counts_before).tolist()
                 self.epoch += 1
                 session_epochs += 1
                 self.total_samples += result.samples
@@ -154,7 +157,7 @@ class Trainer:
                     samples=int(result.samples), total_samples=self.total_samples,
                     sample_time=result.sample_time, update_time=result.update_time,
                     intrinsic_time=result.intrinsic_time, wall_time=self.wall_time,
-                    deadline_misses=misses, state_gaps=gaps)
+                    deadline_misses=misses, state_gaps=gaps, lost_episodes=lost)
                 row.update({k: float(v) for k, v in result.statistics.items()})
                 self.checkpoint(row)
             except NonFiniteError as error:
@@ -172,11 +175,12 @@ class Trainer:
                           f"(total {self.total_samples})  {rate:,.0f} samples/s  "
                           f"ETA {format_duration(eta)}"
                           + (f"  deadline misses {misses}" if misses else "")
-                          + (f"  state gaps {gaps}" if gaps else ""))
+                          + (f"  state gaps {gaps}" if gaps else "")
+                          + (f"  lost episodes {lost}" if lost else ""))
         return rows
 
     def _timing_counts(self):
-        """(deadline misses, state gaps) so far."""
+        """(deadline misses, state gaps, lost episodes) so far."""
         if self.timing is None:
-            return 0, 0
-        return self.timing.deadline_misses, self.timing.state_gaps
+            return 0, 0, 0
+        return self.timing.deadline_misses, self.timing.state_gaps, self.timing.lost_episodes

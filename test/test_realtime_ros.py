@@ -19,6 +19,7 @@ class _CountingPlants:
 
     deadline_misses = 0
     state_gaps = 0
+    lost_episodes = 0
 
 
 class _Agent:

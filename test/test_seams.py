@@ -16,7 +16,7 @@ def test_in_process_plants_are_vec_plants_and_remote_plants_offer_the_same_calls
     from cartpole_sim.plant_client import RemotePlants
     assert isinstance(LocalCartpolePlant(2), VecPlant)
     assert isinstance(tasks.VecTaskEnv("CartpoleSwingShort-v0", 2).plant, VecPlant)
-    for name in ("reset", "advance", "random_state", "set_random_state"):
+    for name in ("reset", "advance", "lost_plants", "random_state", "set_random_state"):
         ours = inspect.signature(getattr(RemotePlants, name)).parameters
         declared = inspect.signature(getattr(VecPlant, name)).parameters
         assert list(ours)[:len(declared)] == list(declared), name

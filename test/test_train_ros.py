@@ -193,7 +193,7 @@ def test_system_command_trains_and_leaves_nothing_behind(ros_launch, tmp_path):
         "num_plants": 2, "algo": "ppo", "epochs": 2, "out": str(tmp_path / "sys"),
         "episodes_per_update": 2, "train_v_iters": 2})
     assert system.wait(TRAIN_TIMEOUT) == 0, system.output()
-    assert "epoch 2/2" in system.stdout() and "system: finished with exit code 0" in system.stdout()
+    assert "epoch 2/2" in system.stdout() and "system: finished" in system.stdout()
     assert len(_metrics(tmp_path / "sys")) == 2
     assert _system_children() == []
     from rl_agent.analysis.report import load_run          # the recorded bag holds the same epochs

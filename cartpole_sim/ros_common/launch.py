@@ -2,7 +2,11 @@
 
 Children run in their own session, so a terminal's Ctrl-C reaches only the supervisor,
 which then stops every child in order: SIGINT, then SIGTERM, then SIGKILL, each after a
-grace period; a supervisor killed outright takes its children with it (SIGTERM).
+grace period (each with a SIGCONT, so a stopped child can obey); a supervisor killed
+outright takes its children with it (SIGTERM). A child stopped (SIGSTOP) for
+STOPPED_LIMIT_SEC counts as dead. A child started with ``restarts=k`` is started again
+when it ends, up to k times (said in the log); any other child ending stops them all, and
+:attr:`ProcessGroup.reason` says which one and why.
 Launchers (``system``, ``rehearse``) read their own ``--ros-args -p name:=value`` with
 :func:`parse_launch_parameters` and say what is wrong with :class:`UsageError`.
 """
@@ -69,16 +73,76 @@ def start_child(argv, **popen_args):
                             **popen_args)
 
 
+def exit_description(returncode):
+    """'exited with code 1' or 'was killed by SIGKILL' for a Popen returncode."""
+    if returncode < 0:
+        try:
+            return f"was killed by {signal.Signals(-returncode).name}"
+        except ValueError:
+            return f"was killed by signal {-returncode}"
+    return f"exited with code {returncode}"
+
+
+OWN_EXIT_CODES = (0, 1, 2)    # done, failed, refused its input: passed on by wait()
+STOPPED_LIMIT_SEC = 5.0       # a child stopped this long (SIGSTOP, a debugger) is dead
+
+
+def is_stopped(pid):
+    """Whether process ``pid`` is stopped (state T or t in /proc/<pid>/stat)."""
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii", errors="replace") as handle:
+            fields = handle.read().rpartition(")")[2].split()
+    except OSError:
+        return False
+    return bool(fields) and fields[0] in ("T", "t")
+
+
 class ProcessGroup:
     """Named child processes that live and die together."""
 
     def __init__(self, env=None):
         self.env = dict(os.environ if env is None else env)
         self.processes = {}
+        self.reason = ""              # why :meth:`wait` returned, for the user
+        self._restarts = {}           # name: (argv, Popen arguments, restarts left)
+        self._stopped_since = {}      # name: when it was first seen stopped
 
-    def start(self, name, argv, **popen_args):
+    def start(self, name, argv, restarts=0, **popen_args):
+        """Start ``argv`` as ``name``; with ``restarts`` it is started again, up to that
+        many times, whenever it ends while :meth:`wait` waits."""
         self.processes[name] = start_child(argv, env=self.env, **popen_args)
+        if restarts:
+            self._restarts[name] = (argv, popen_args, restarts)
         return self.processes[name]
+
+    def _restart(self, name, why):
+        """Start ``name`` again if it has restarts left; whether it was."""
+        argv, popen_args, left = self._restarts.get(name, (None, None, 0))
+        if not left:
+            return False
+        self._restarts[name] = (argv, popen_args, left - 1)
+        print(f"[launch] {name} {why}; starting it again ({left - 1} restart(s) left)",
+              file=sys.stderr, flush=True)
+        self.processes[name] = start_child(argv, env=self.env, **popen_args)
+        return True
+
+    def _ended(self, name):
+        """Why child ``name`` is over ('exited with code 1', 'was stopped for 5 s'), or
+        None while it runs. A child stopped for STOPPED_LIMIT_SEC is killed."""
+        process = self.processes[name]
+        if process.poll() is not None:
+            self._stopped_since.pop(name, None)
+            return exit_description(process.returncode)
+        if not is_stopped(process.pid):
+            self._stopped_since.pop(name, None)
+            return None
+        since = self._stopped_since.setdefault(name, time.monotonic())
+        if time.monotonic() - since < STOPPED_LIMIT_SEC:
+            return None
+        del self._stopped_since[name]
+        process.kill()
+        process.wait()
+        return f"was stopped (SIGSTOP) for {STOPPED_LIMIT_SEC:g} s"
 
     def start_and_wait(self, name, argv, log, pattern, timeout):
         """Start ``argv`` as ``name``, its output (stdout and stderr) into the file ``log``,
@@ -106,8 +170,10 @@ class ProcessGroup:
         self.stop()
 
     def wait(self, main, poll=0.1):
-        """Wait for ``main`` to finish and return its exit code; any other child exiting
-        first is a failure (exit code 1). Ctrl-C or SIGTERM stops everything (130/143)."""
+        """Wait for ``main`` to finish and return its exit status: its own 0, 1 or 2, else
+        1 (a failed child: a signal ended it); any other child ending first, beyond its
+        restarts, is a failure too (1). Ctrl-C or SIGTERM to this process stops everything
+        (130/143). :attr:`reason` says what happened."""
         received = []
 
         def on_signal(signum, _frame):
@@ -116,16 +182,21 @@ class ProcessGroup:
         previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
             while not received:
-                code = self.processes[main].poll()
-                if code is not None:
-                    return code
-                for name, process in self.processes.items():
-                    if name != main and process.poll() is not None:
-                        print(f"[launch] {name} exited with code {process.returncode}; "
-                              "stopping the others", file=sys.stderr)
+                why = self._ended(main)
+                if why is not None:
+                    self.reason = f"{main} {why}"
+                    code = self.processes[main].returncode
+                    return code if code in OWN_EXIT_CODES else 1
+                for name in list(self.processes):
+                    why = None if name == main else self._ended(name)
+                    if why is not None and not self._restart(name, why):
+                        self.reason = f"{name} {why}"
+                        print(f"[launch] {self.reason}; stopping the others",
+                              file=sys.stderr, flush=True)
                         return 1
                 time.sleep(poll)
-            print("[launch] interrupted: stopping all processes", file=sys.stderr)
+            self.reason = f"interrupted by {signal.Signals(received[0]).name}"
+            print("[launch] interrupted: stopping all processes", file=sys.stderr, flush=True)
             return 128 + received[0]
         finally:
             for signum, handler in previous.items():
@@ -141,6 +212,7 @@ class ProcessGroup:
             for process in running:
                 try:
                     os.killpg(process.pid, signum)
+                    os.killpg(process.pid, signal.SIGCONT)
                 except ProcessLookupError:
                     pass
             deadline = time.monotonic() + grace

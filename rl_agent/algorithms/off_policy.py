@@ -4,7 +4,11 @@ One epoch = one episode on each of the N plants of a :class:`cartpole_sim.tasks.
 run side by side: every step makes one batched policy call for all N, steps the plants
 whose episode is still running (``active``), stores their transitions in the replay
 buffer, and advances the step counter. A plant whose episode has ended idles until the
-last one ends (its plant is not commanded; its results are ignored).
+last one ends (its plant is not commanded; its results are ignored). A plant that stops
+answering (``info["lost"]``: a crashed sim) loses its episode: the step that got no
+answer is never stored, the episode is not counted, and a new one starts on that plant
+once it is back. Its transitions stored before the loss stay: each is a true
+(s, a, r, s') of the plant, only the episode's end never came.
 
 Counting: ``steps`` counts agent steps (transitions stored) over all plants and all
 epochs. The k transitions of one batched step are stored first; then the counter
@@ -104,14 +108,19 @@ class OffPolicyAgent:
             start = time.perf_counter()
             stored, voltages = self.explore(obs)
             next_obs, reward, terminated, truncated, info = env.step(voltages, active=active)
-            rows = np.flatnonzero(active)
+            lost = active & info["lost"]
+            rows = np.flatnonzero(active & ~lost)
             self.buffer.add(obs[rows], stored[rows], reward[rows], next_obs[rows],
                             terminated[rows], truncated[rows])
             returns[rows] += reward[rows]
             shadow[rows] += info["shadow_reward"][rows]
             lengths[rows] += 1
-            active &= ~(terminated | truncated)
+            active &= lost | ~(terminated | truncated)
             obs = np.where(active[:, None], next_obs, obs)    # idle plants keep their last obs
+            if lost.any():      # the plant stopped answering: its episode starts again
+                returns[lost], shadow[lost], lengths[lost] = 0.0, 0.0, 0
+                obs = np.where(lost[:, None], env.reset(mask=lost), obs)
+                self.start_episodes(lost)
             learn_start = time.perf_counter()
             sample_time += learn_start - start
             intrinsic_time += self.learn(len(rows), statistics)

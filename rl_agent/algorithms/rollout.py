@@ -3,7 +3,8 @@
 The N envs of a :class:`cartpole_sim.tasks.VecTaskEnv` (in-process plants or sims over
 ROS) run episodes side by side; one policy call per step serves all of them. An env that
 finishes starts the next episode while more are needed, then idles (its plant is not
-stepped). Episodes are stored in the order they finish, which is deterministic.
+stepped). Episodes are stored in the order they finish, which is deterministic. An
+episode whose plant stops answering (``info["lost"]``) is dropped and started again.
 """
 from dataclasses import dataclass
 
@@ -44,15 +45,19 @@ def collect_episodes(env, act, num_episodes):
     while active.any():
         actions, log_probs = act(obs)
         next_obs, reward, terminated, truncated, info = env.step(actions[:, 0], active=active)
-        for i in np.flatnonzero(active):
+        lost = active & info["lost"]
+        for i in np.flatnonzero(active & ~lost):
             steps[i].append((obs[i], actions[i], log_probs[i], reward[i], next_obs[i]))
             shadow[i] += info["shadow_reward"][i]
-        done = active & (terminated | truncated)
+        for i in np.flatnonzero(lost):      # its plant stopped answering: never learnt from
+            steps[i], shadow[i] = [], 0.0
+        done = active & ~lost & (terminated | truncated)
         for i in np.flatnonzero(done):
             finished.append((steps[i], bool(terminated[i]), shadow[i]))
             steps[i], shadow[i] = [], 0.0
         restart = done & (started + np.cumsum(done) <= num_episodes)
         started += int(restart.sum())
+        restart |= lost                     # started again once the plant is back
         active &= ~done | restart
         obs = env.reset(mask=restart) if restart.any() else next_obs
     return _concatenate(finished)
