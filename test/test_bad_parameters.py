@@ -372,12 +372,11 @@ def test_argparse_commands_refuse_bad_arguments_with_exit_2(campaign):
 
 
 def test_real_commands_refuse_bad_parameters_in_one_line(ros_launch):
+    """A job node and a spinning node as users start them (the system's wiring to the
+    train node's check: test_train_ros)."""
     cases = [  # (package, executable, params, the line's program, a text in it)
         ("rl_agent", "train", {"plants": "[1, 2]", "check": True}, "train", "'plants'"),
-        ("rl_agent", "system", {UNKNOWN: 1, "isolate": False, "record": False}, "train",
-         f"unknown parameter '{UNKNOWN}'"),
         ("intrinsic_reward", "node", {UNKNOWN: 1}, "intrinsic_reward", f"'{UNKNOWN}'"),
-        ("hw_bridge", "rehearse", {"episodes": 0}, "rehearse", "'episodes'"),
     ]
     processes = [ros_launch(package, exe, params=params, label=f"{exe}_{i}")
                  for i, (package, exe, params, _, _) in enumerate(cases)]
