@@ -82,8 +82,8 @@ def valid_text(spec):
 class Node:
     """A node program: its entry point, its specs, the base parameters every case adds
     (``{tmp}`` is the campaign's folder, ``{n}`` the case number), what a run with only
-    valid values ends with (exit code, a text in stderr), valid texts for parameters
-    :func:`valid_text` cannot choose well, and bad combinations
+    valid values ends with (exit code, a text in stderr), the valid ``{name: text}`` for
+    parameters :func:`valid_text` cannot choose well, and bad combinations
     ``(what, {name: text}, text the one line must hold)``."""
     program: str
     entry: str
