@@ -335,11 +335,12 @@ class SystemRun:
         return self.process.wait()
 
 
-def audit_bag(path):
+def audit_bag(path, holes_kept=10):
     """{topic: figures} of a bag: ``messages``, payload ``bytes``, and for cart-pole
     JointState topics (a plant's ``joint_states``) the plant ticks: ``first_tick``,
-    ``last_tick``, ``missing_ticks`` (between the first and the last, not in the bag) and
-    ``duplicate_ticks``."""
+    ``last_tick``, ``missing_ticks`` (between the first and the last, not in the bag),
+    ``duplicate_ticks``, and the first ``holes_kept`` ``holes``: {after_tick, missing,
+    at_s (the log time of the state before the hole, s since the Unix epoch)}."""
     from cartpole_sim import contract
     from rl_agent.recording.reader import BagReader
     unpack = contract.JointStateCdr().unpack
@@ -350,11 +351,16 @@ def audit_bag(path):
             topic["messages"] += 1
             topic["bytes"] += len(message.data)
             if message.topic.endswith("/" + contract.JOINT_STATES_TOPIC):
-                ticks.setdefault(message.topic, []).append(unpack(message.data)[0])
+                ticks.setdefault(message.topic, {}).setdefault(
+                    unpack(message.data)[0], []).append(message.log_time)
     for name, seen in ticks.items():
-        distinct = set(seen)
+        order = sorted(seen)
+        holes = [{"after_tick": a, "missing": b - a - 1,
+                  "at_s": round(seen[a][0] / 1e9, 3)}
+                 for a, b in zip(order, order[1:]) if b > a + 1]
         figures[name].update({
-            "first_tick": min(seen), "last_tick": max(seen),
-            "missing_ticks": max(seen) - min(seen) + 1 - len(distinct),
-            "duplicate_ticks": len(seen) - len(distinct)})
+            "first_tick": order[0], "last_tick": order[-1],
+            "missing_ticks": sum(h["missing"] for h in holes),
+            "duplicate_ticks": sum(len(times) - 1 for times in seen.values()),
+            "holes": holes[:holes_kept]})
     return figures

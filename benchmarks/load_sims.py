@@ -119,11 +119,9 @@ def bag_figures(bag, rows, plants):
     commands = [f"{ns}/{contract.CMD_VOLTAGE_TOPIC}" for ns in names]
     states = [f"{ns}/{contract.JOINT_STATES_TOPIC}" for ns in names]
     empty = {"messages": 0, "bytes": 0, "first_tick": 1, "last_tick": 0, "missing_ticks": 0,
-             "duplicate_ticks": 0}
+             "duplicate_ticks": 0, "holes": []}
     per_plant = {ns: {"commands": audit.get(c, empty)["messages"],
-                      **{k: audit.get(s, empty)[k] for k in ("messages", "first_tick",
-                                                             "last_tick", "missing_ticks",
-                                                             "duplicate_ticks")}}
+                      **{k: v for k, v in audit.get(s, empty).items() if k != "bytes"}}
                  for ns, c, s in zip(names, commands, states)}
     samples = sum(r["samples"] for r in rows)
     episodes = sum(r["episodes"] for r in rows)
@@ -154,17 +152,19 @@ def command_silences(bag, topics, rows):
     """The longest time between two consecutive commands (any plant) inside an epoch, and
     how many such silences last over :data:`SILENCE`; the silences at epoch ends (the
     update) are left out: epoch j ends with the (its total_samples)-th command. Times are
-    the recorder's receive times, so a pause of the recorder counts too. None when the
-    bag lacks commands."""
+    the recorder's receive times (``at_s``: since the Unix epoch), so a pause of the
+    recorder counts too. None when the bag lacks commands."""
     with BagReader(str(bag)) as reader:
         times = [m.log_time for m in reader.messages(topics=topics)]
     ends = {row["total_samples"] for row in rows}
-    gaps = [(b - a) / 1e9 for i, (a, b) in enumerate(zip(times, times[1:]), start=1)
+    gaps = [((b - a) / 1e9, a / 1e9) for i, (a, b) in enumerate(zip(times, times[1:]), start=1)
             if i not in ends]
     if len(times) != rows[-1]["total_samples"] or not gaps:
         return {"longest_command_silence_s": None, "command_silences_over_1s": None}
-    return {"longest_command_silence_s": round(max(gaps), 3),
-            "command_silences_over_1s": sum(g > SILENCE for g in gaps)}
+    longest, at = max(gaps)
+    return {"longest_command_silence_s": round(longest, 3),
+            "longest_command_silence_at_s": round(at, 3),
+            "command_silences_over_1s": sum(g > SILENCE for g, _ in gaps)}
 
 
 def recorded_round(domain, folder, plants, reference, seconds):
