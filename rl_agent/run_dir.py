@@ -3,7 +3,7 @@
 ```
 <out>/run.json              algo, task, config, seed, transport, plants (written once)
 <out>/checkpoint.pt         latest state (plain tensors and numbers: weights_only loads it)
-<out>/metrics.jsonl         one JSON object per epoch, fields EPOCH_FIELDS (+ statistics)
+<out>/metrics.jsonl         one JSON object of numbers per epoch, fields EPOCH_FIELDS (+ statistics)
 <out>/metrics.damaged.jsonl lines of metrics.jsonl that could not be read, kept aside
 <out>/run.lock              held (flock) by the one process writing the run
 ```
@@ -14,17 +14,40 @@ metrics.jsonl. A kill at any moment leaves at most one row missing, which
 checkpoint (an older version's order) is dropped; a damaged line is moved aside and
 reported, never a reason to drop the rows after it. The lock is the kernel's (flock):
 a process that dies releases it, so a lock file left behind never blocks.
+
+Every file is checked as it is read (truncated, bit-flipped or hand-edited files): a
+problem is a RunDirError of one line naming the file and what is wrong
+(docs/reliability.md).
 """
 import datetime
 import fcntl
 import json
+import math
 import os
+import pickle
 import socket
+import zipfile
 
+import numpy as np
 import torch
+
+from cartpole_sim import tasks
+from rl_agent.finite import NonFiniteError, require_finite_state
+from rl_agent.recording.format import first_line
 
 
 IDENTITY_KEYS = ("algo", "task", "config", "seed", "intrinsic")   # what makes two runs one
+# run.json: the type of each key train writes (older runs may lack some: a reader names
+# those it needs)
+DESCRIPTION_TYPES = {"algo": str, "task": str, "config": dict, "seed": int, "transport": str,
+                     "plants": list, "model": str, "fields": list, "intrinsic": dict}
+# checkpoint.pt: the keys every checkpoint has; "row" (the epoch's metrics row) and
+# "env_random_state" (the in-process plants' generator states) may be None or absent
+CHECKPOINT_TYPES = {"agent": dict, "epoch": int, "total_samples": int, "wall_time": float}
+KIND_NAMES = {str: "a string", int: "a whole number", float: "a number", dict: "a mapping",
+              list: "a list"}
+# the generators the plants draw their starts from (numpy's default_rng)
+BIT_GENERATOR = type(np.random.default_rng().bit_generator)
 
 
 class RunDirError(RuntimeError):
@@ -124,23 +147,33 @@ class RunDir:
             json.dumps(description, indent=2, sort_keys=True).encode()))
         return description
 
-    def read_description(self):
+    def read_description(self, required=()):
+        """run.json's content, checked (:func:`description_problem`, the keys
+        ``required`` present); RunDirError naming the file otherwise."""
         try:
-            with open(self.run_file, encoding="utf-8") as handle:
-                return json.load(handle)
-        except (OSError, json.JSONDecodeError) as error:
-            raise RunDirError(f"{self.run_file}: cannot read the run description ({error})") \
-                from None
+            with open(self.run_file, "rb") as handle:
+                description = json.loads(handle.read().decode("utf-8"))
+            problem = description_problem(description, required)
+        except OSError as error:
+            problem = f"cannot read it: {error.strerror}"
+        except (ValueError, RecursionError) as error:    # not UTF-8, not JSON, too deep
+            problem = f"not JSON: {first_line(error)}"
+        if problem is not None:
+            raise RunDirError(f"{self.run_file} is damaged or not a quanser-im run "
+                              f"description ({problem}); restore it from a copy or "
+                              "choose another run directory")
+        return description
 
     # -- checkpoints ----------------------------------------------------------------------
     def save_checkpoint(self, state):
         _atomic_write(self.checkpoint_file, lambda h: torch.save(state, h))
 
-    def load_checkpoint(self):
-        """The latest checkpoint, or None for a new run."""
+    def load_checkpoint(self, like=None):
+        """The latest checkpoint, checked (:func:`load_checkpoint_file`), or None for a
+        new run."""
         if not os.path.exists(self.checkpoint_file):
             return None
-        return load_checkpoint_file(self.checkpoint_file)
+        return load_checkpoint_file(self.checkpoint_file, like)
 
     # -- metrics --------------------------------------------------------------------------
     def append_metrics(self, row):
@@ -152,27 +185,45 @@ class RunDir:
     def read_metrics(self):
         """The readable rows, in file order (damaged lines are skipped: see
         :meth:`damaged_lines`)."""
-        return self._scan_metrics()[0]
+        return [row for _, row, _ in self._scan_metrics() if row is not None]
 
     def damaged_lines(self):
         """The lines of metrics.jsonl that are not a metrics row."""
-        return self._scan_metrics()[1]
+        return [text for _, row, text in self._scan_metrics() if row is None]
+
+    def metrics_problem(self):
+        """What keeps metrics.jsonl from holding the rows of epochs 1…n in order (a torn
+        last line, what a kill leaves, aside), or None."""
+        lines = self._scan_metrics()
+        if lines and lines[-1][1] is None:
+            lines.pop()
+        for epoch, (number, row, text) in enumerate(lines, start=1):
+            if row is None:
+                return f"line {number} is not a metrics row ({_shown(text)})"
+            if row["epoch"] != epoch:
+                return f"line {number} holds epoch {row['epoch']}, not {epoch}"
+        return None
 
     def _scan_metrics(self):
-        rows, damaged = [], []
+        """(line number, row or None when damaged, text) of every non-blank line."""
         if not os.path.exists(self.metrics_file):
-            return rows, damaged
-        with open(self.metrics_file, encoding="utf-8", errors="replace") as handle:
-            for line in handle:
-                try:
-                    row = json.loads(line)
-                    if not isinstance(row, dict) or not isinstance(row.get("epoch"), int):
-                        raise ValueError("not a metrics row")
-                    rows.append(row)
-                except ValueError:
-                    if line.strip():
-                        damaged.append(line.rstrip("\n"))
-        return rows, damaged
+            return []
+        try:
+            with open(self.metrics_file, encoding="utf-8", errors="replace") as handle:
+                lines = list(handle)
+        except OSError as error:
+            raise RunDirError(f"{self.metrics_file}: cannot read it ({error.strerror})") \
+                from None
+        scanned = []
+        for number, line in enumerate(lines, start=1):
+            try:
+                row = json.loads(line)
+            except (ValueError, RecursionError):
+                row = None
+            if line.strip():
+                scanned.append((number, row if _is_metrics_row(row) else None,
+                                line.rstrip("\n")))
+        return scanned
 
     def repair_metrics(self, epochs, last_row=None):
         """Make metrics.jsonl hold exactly the rows of epochs 1…``epochs`` (those the
@@ -180,8 +231,10 @@ class RunDir:
         ``last_row`` (the checkpoint's own row of epoch ``epochs``) fills in when the kill
         came before its append, damaged lines go to metrics.damaged.jsonl. Returns
         (damaged lines moved aside, epochs still without a row)."""
-        rows, damaged = self._scan_metrics()
-        by_epoch = {row["epoch"]: row for row in rows if 1 <= row["epoch"] <= epochs}
+        scanned = self._scan_metrics()
+        damaged = [text for _, row, text in scanned if row is None]
+        by_epoch = {row["epoch"]: row for _, row, _ in scanned
+                    if row is not None and 1 <= row["epoch"] <= epochs}
         if last_row is not None and epochs >= 1 and epochs not in by_epoch:
             by_epoch[epochs] = last_row
         if damaged:
@@ -208,8 +261,169 @@ def _holder_of(handle):
             f"since {who.get('since', '?')})")
 
 
-def load_checkpoint_file(path):
+def _shown(value, limit=40):
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _is(value, kind):
+    """Whether ``value`` is of ``kind`` as a file means it: whole numbers are not
+    bools, numbers are finite."""
+    if kind is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if kind is float:
+        return _is(value, int) or isinstance(value, float) and math.isfinite(value)
+    return isinstance(value, kind)
+
+
+def _type_problem(where, value, kind):
+    if not _is(value, kind):
+        return f"{where} is {_shown(value)}, not {KIND_NAMES[kind]}"
+    if kind in (int, float) and value < 0:
+        return f"{where} is {value!r}, below 0"
+    return None
+
+
+def _is_metrics_row(row):
+    """A metrics row: an object of numbers whose epoch is a whole number ≥ 1."""
+    return (isinstance(row, dict) and _is(row.get("epoch"), int) and row["epoch"] >= 1
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                    for v in row.values()))
+
+
+def description_problem(description, required=()):
+    """What makes ``description`` (run.json's content, or a bag's copy of it) no run
+    description, or None: not a mapping, a key of ``required`` missing, a key of
+    DESCRIPTION_TYPES of another type, a negative seed, an unknown task."""
+    if not isinstance(description, dict):
+        return f"it holds {_shown(description)}, not a mapping"
+    missing = [key for key in required if key not in description]
+    if missing:
+        return f"no {missing[0]!r}"
+    for key, kind in DESCRIPTION_TYPES.items():
+        problem = key in description and _type_problem(repr(key), description[key], kind)
+        if problem:
+            return problem
+    if "task" in description and description["task"] not in tasks.TASKS:
+        return f"'task' {_shown(description['task'])} is not a task of this version"
+    method = description.get("intrinsic", {}).get("intrinsic", "")
+    if not isinstance(method, str):
+        return f"'intrinsic' method {_shown(method)} is not a string"
+    return None
+
+
+def load_checkpoint_file(path, like=None):
+    """The checkpoint at ``path``, checked: a torch file (a zip whose records pass their
+    CRC) of plain tensors and numbers (``weights_only``) that :func:`checkpoint_problem`
+    accepts. RunDirError '<path> is damaged or not a quanser-im checkpoint (why)'
+    otherwise; the caller adds what to do (delete it, restore it, choose another)."""
+    state, problem = None, _archive_problem(path)
+    if problem is None:
+        state, problem = _torch_load(path)
+    if problem is None:
+        problem = checkpoint_problem(state, like)
+    if problem is not None:
+        raise RunDirError(f"{path} is damaged or not a quanser-im checkpoint ({problem})")
+    return state
+
+
+def _torch_load(path):
+    """(content, None) or (None, why torch cannot read it: never its advice to load
+    unsafely)."""
     try:
-        return torch.load(path, weights_only=True)
-    except Exception as error:  # a torn or foreign file: say which and why
-        raise RunDirError(f"{path}: not a readable checkpoint ({error})") from None
+        return torch.load(path, weights_only=True), None
+    except pickle.UnpicklingError:          # weights_only refused what the pickle holds
+        return None, "it holds objects other than tensors, numbers and containers"
+    except Exception as error:  # noqa: BLE001 - whatever torch makes of a damaged file
+        reason = first_line(error).split(". ")[0]
+        return None, ("torch cannot read it: "
+                      + ("its content is not a checkpoint's" if "weights_only" in reason
+                         else reason))
+
+
+def _archive_problem(path):
+    """What keeps ``path`` from being a sound torch zip archive, or None."""
+    try:
+        if os.path.getsize(path) == 0:
+            return "it is empty (0 bytes)"
+        with zipfile.ZipFile(path) as archive:
+            bad = archive.testzip()
+    except OSError as error:
+        return f"cannot read it: {error.strerror}"
+    except zipfile.BadZipFile:
+        return "not a complete zip archive (torch.save's format): cut off, or another file"
+    except Exception as error:  # noqa: BLE001 - a damaged archive fails in many ways
+        return f"a damaged zip archive: {first_line(error)}"
+    return None if bad is None else f"its record {bad} fails its CRC check: bytes changed"
+
+
+def checkpoint_problem(state, like=None):
+    """What makes ``state`` (a loaded checkpoint) unusable, or None: CHECKPOINT_TYPES
+    missing or of other types, an agent state with a non-finite number or (given
+    ``like``, a fresh agent's state_dict) not of its structure and tensor shapes, a row
+    that is not its epoch's metrics row, generator states numpy refuses."""
+    if not isinstance(state, dict):
+        return f"it holds {_shown(state)}, not a mapping"
+    for key, kind in CHECKPOINT_TYPES.items():
+        problem = (f"no {key!r}" if key not in state
+                   else _type_problem(repr(key), state[key], kind))
+        if problem:
+            return problem
+    row = state.get("row")
+    if row is not None and not (_is_metrics_row(row) and row["epoch"] == state["epoch"]):
+        return f"'row' is not the metrics row of epoch {state['epoch']}"
+    problem = _generator_problem(state.get("env_random_state"))
+    if problem is not None:
+        return problem
+    try:
+        require_finite_state("agent", state["agent"])
+    except NonFiniteError as error:
+        return str(error)
+    return None if like is None else _like_problem(state["agent"], like, "agent")
+
+
+def _generator_problem(states):
+    if states is None:
+        return None
+    if not isinstance(states, list):
+        return f"'env_random_state' is {_shown(states)}, not a list"
+    for i, entry in enumerate(states):
+        try:
+            BIT_GENERATOR().state = entry
+        except (TypeError, ValueError, KeyError, OverflowError):
+            return f"'env_random_state' entry {i} is not a {BIT_GENERATOR.__name__} state"
+    return None
+
+
+def _like_problem(value, like, where):
+    """Where ``value`` differs from ``like`` in structure, or tensor dtype or shape (a
+    tensor of ``like`` with no rows, a buffer, may have any number), or None. Keys
+    beyond ``like``'s and the content of an empty mapping of ``like`` (filled as the
+    run goes: an optimizer's moments) are left to the loader."""
+    if isinstance(like, dict):
+        if not isinstance(value, dict):
+            return f"{where} is {_shown(value)}, not a mapping"
+        for key in like:
+            problem = (f"{where} has no {key!r}" if key not in value
+                       else _like_problem(value[key], like[key], f"{where}.{key}"))
+            if problem:
+                return problem
+    elif isinstance(like, (list, tuple)):
+        if not isinstance(value, (list, tuple)) or len(value) != len(like):
+            return f"{where} is {_shown(value)}, not a list of {len(like)}"
+        for i, (part, expected) in enumerate(zip(value, like)):
+            problem = _like_problem(part, expected, f"{where}[{i}]")
+            if problem:
+                return problem
+    elif isinstance(like, torch.Tensor):
+        if not isinstance(value, torch.Tensor):
+            return f"{where} is {_shown(value)}, not a tensor"
+        fixed = 1 if like.dim() and like.shape[0] == 0 else 0
+        if value.dtype != like.dtype or value.dim() != like.dim() or \
+                value.shape[fixed:] != like.shape[fixed:]:
+            return (f"{where} is a {value.dtype} tensor of shape {tuple(value.shape)}; this "
+                    f"run's networks expect {like.dtype} of shape {tuple(like.shape)}")
+    elif isinstance(like, (int, float)) and not _is(value, float) and \
+            not isinstance(value, bool):
+        return f"{where} is {_shown(value)}, not a number"
+    return None

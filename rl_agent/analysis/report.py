@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cartpole_sim import tasks
-from rl_agent.run_dir import RunDir, RunDirError
+from rl_agent.run_dir import RunDir, RunDirError, description_problem
 
 # two-sided 95 % Student-t quantiles t_{0.975, df}, df = 1…30; beyond, the normal 1.96
 T_975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
@@ -66,9 +66,14 @@ class Run:
         return np.array([row.get(key, np.nan) for row in self.rows], dtype=np.float64)
 
 
+DESCRIBED = ("algo", "task", "seed")     # what a report needs of a run's description
+REPORTED = ("epoch", "return_mean", "total_samples", "wall_time")   # … and of every row
+
+
 def load_run(path):
     """A run from a run directory (run.json + metrics.jsonl) or a bag written by the
-    recorder (its epoch-metrics topic and run metadata)."""
+    recorder (its epoch-metrics topic and run metadata); ReportError naming the file and
+    what is wrong with it otherwise."""
     if path.endswith(".mcap"):
         from rl_agent.recording.format import BagError
         from rl_agent.recording.run_metadata import read_run_metrics
@@ -76,18 +81,41 @@ def load_run(path):
             description, rows = read_run_metrics(path)
         except BagError as error:
             raise ReportError(str(error)) from None
+        problem = description_problem(description, DESCRIBED)
+        if problem is not None:
+            raise ReportError(f"{path}: its run description record is damaged or not a "
+                              f"quanser-im run's ({problem}); report on the run directory "
+                              "instead")
+        source = f"{path} (its metrics topic)"
+    elif not os.path.isdir(path):
+        raise ReportError(f"{path}: no such run directory (nor a .mcap bag)")
     else:
         run_dir = RunDir(path)
         try:
-            description = run_dir.read_description()
+            description = run_dir.read_description(DESCRIBED)
+            problem = run_dir.metrics_problem()
+            rows = run_dir.read_metrics()
         except RunDirError as error:
             raise ReportError(str(error)) from None
-        rows = run_dir.read_metrics()
+        if problem is not None:
+            raise ReportError(f"{run_dir.metrics_file}: {problem}; restore it or leave the "
+                              "run out")
+        source = run_dir.metrics_file
     if not rows:
         raise ReportError(f"{path}: no epochs recorded yet")
+    for row in rows:
+        missing = [key for key in REPORTED if not _is_number(row.get(key))]
+        if missing:
+            raise ReportError(f"{source}: the row of epoch {row.get('epoch', '?')} has no "
+                              f"finite {missing[0]!r}; restore the file or leave the run out")
     intrinsic = description.get("intrinsic", {}).get("intrinsic", "none")
     return Run(path, description["algo"], description["task"], intrinsic,
                int(description["seed"]), rows)
+
+
+def _is_number(value):
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and \
+        math.isfinite(value)
 
 
 def condition_name(condition):

@@ -6,7 +6,7 @@ import json
 
 import yaml
 
-from rl_agent.recording.format import BagError
+from rl_agent.recording.format import BagError, first_line
 from rl_agent.recording.reader import BagReader
 
 QUANSER_RECORD = "quanser_im"
@@ -27,11 +27,23 @@ def write_run_metadata(writer, source, content):
 
 def run_metadata(metadata):
     """(run description or None, epoch field names or None) from a bag's metadata
-    records ({name: {key: value}}, e.g. :attr:`BagReader.metadata`)."""
+    records ({name: {key: value}}, e.g. :attr:`BagReader.metadata`); BagError naming the
+    record when one is not what it writes."""
     run = metadata.get(RUN_RECORD, {}).get("content")
     fields = metadata.get(QUANSER_RECORD, {}).get("epoch_fields")
-    return (json.loads(run) if run else None,
-            tuple(json.loads(fields)) if fields else None)
+    fields = _json_record(QUANSER_RECORD, fields) if fields else None
+    if fields is not None and not (isinstance(fields, list)
+                                   and all(isinstance(f, str) for f in fields)):
+        raise BagError(f"record {QUANSER_RECORD!r}: epoch_fields is not a list of names")
+    return (_json_record(RUN_RECORD, run) if run else None,
+            None if fields is None else tuple(fields))
+
+
+def _json_record(name, text):
+    try:
+        return json.loads(text)
+    except (ValueError, RecursionError) as error:
+        raise BagError(f"record {name!r} is damaged (not JSON: {first_line(error)})") from None
 
 
 def load_metadata_file(path):
@@ -58,7 +70,10 @@ def read_run_metrics(path):
     the message's first dimension label, else the bag's ``epoch_fields``)."""
     with BagReader(path) as reader:
         reader.require_sound()
-        description, fields = run_metadata(reader.metadata)
+        try:
+            description, fields = run_metadata(reader.metadata)
+        except BagError as error:
+            raise BagError(f"{path}: {error}") from None
         if not isinstance(description, dict):
             raise BagError(f"{path} has no run description (record it with "
                            "-p metadata:=<run directory>/run.json)")
@@ -71,8 +86,17 @@ def read_run_metrics(path):
         if topics:
             decode = reader.decoder(topics[0])
             for message in reader.messages(topics):
-                values = decode(message.data)
-                label = values.layout.dim[0].label if values.layout.dim else ""
-                names = label.split(",") if label else fields or ()
-                rows.append(dict(zip(names, values.data)))
+                rows.append(_metrics_row(path, topics[0], decode, message, fields))
         return description, rows
+
+
+def _metrics_row(path, topic, decode, message, fields):
+    """{field: value} of one metrics message; BagError when it is not a metrics array."""
+    try:
+        values = decode(message.data)
+        label = values.layout.dim[0].label if values.layout.dim else ""
+        names = label.split(",") if label else fields or ()
+        return dict(zip(names, (float(value) for value in values.data)))
+    except Exception as error:  # noqa: BLE001 - the bag's bytes and schema: any failure
+        raise BagError(f"{path}: the {topic} message logged at {message.log_time} ns is not "
+                       f"a metrics array ({first_line(error)})") from None
