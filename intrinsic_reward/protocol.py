@@ -7,9 +7,11 @@ computation: the agent run's id (the node keeps one model per run id and never l
 another run's batch touch it), the method, the seed and normalisation of the run's model,
 and this batch's scale C (eq. 4.1, already decayed by the agent).
 
-``<agent>/rewards`` (IM → agent, Float64MultiArray): ``data = [batch_id] + rows [r_ex,
-r_im, r_aug]``, ``layout.dim[0].label == "rewards"``; for a batch the node cannot use,
-``layout.dim[0].label == "error: <why>"`` and no rows, so the agent reports it.
+``<agent>/rewards`` (IM → agent, Float64MultiArray): ``data = [batch_id, run_id] + rows
+[r_ex, r_im, r_aug]``, ``layout.dim[0].label == "rewards"``; for a batch the node cannot
+use, ``layout.dim[0].label == "error: <why>"`` and no rows, so the agent reports it (ids
+the node could not read are -1). An agent takes only the answers with its batch and run
+id; one of those it cannot read (other rows than its batch, another layout) is an error.
 
 ``<agent>/intrinsic_state`` (agent → IM) and ``<agent>/intrinsic_state_reply`` (IM →
 agent), UInt8MultiArray: the run's model state for the agent's checkpoint. The label is
@@ -24,6 +26,7 @@ import math
 import numpy as np
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, UInt8MultiArray
 
+from cartpole_sim.ros_common.refusals import NON_FINITE
 from intrinsic_reward.methods import METHODS
 
 TRANSITIONS_TOPIC = "transitions"     # <agent>/transitions, agent → IM node
@@ -32,16 +35,23 @@ QUEUE_DEPTH = 100                     # keep-last depth of both, on both sides
 STATE_TOPIC = "intrinsic_state"              # <agent>/intrinsic_state, agent → IM node
 STATE_REPLY_TOPIC = "intrinsic_state_reply"  # <agent>/intrinsic_state_reply, IM → agent
 STATE_KINDS = ("get", "set")
-MAX_RUN_ID = 2 ** 53                         # run ids travel as exact float64 integers
+MAX_RUN_ID = 2 ** 53              # ids and seeds travel as exact float64 integers, below it
+MAX_FEATURES = 1024               # most values of an observation or an action the node takes
 TRANSITIONS_HEADER = ("batch_id", "run_id", "method", "obs_size", "act_size", "scale",
                       "seed", "normalise")
+REWARDS_HEADER = ("batch_id", "run_id")
 REWARD_COLUMNS = ("r_ex", "r_im", "r_aug")
 REWARDS_LABEL = "rewards"
 ERROR_PREFIX = "error: "
 
 
 class ProtocolError(ValueError):
-    """A malformed message; the text says what is wrong."""
+    """A malformed message; the text says what is wrong, ``reason`` what kind of wrong
+    (a node counts its refusals by it)."""
+
+    def __init__(self, text, reason="malformed"):
+        super().__init__(text)
+        self.reason = reason
 
 
 def _float64_data(values):
@@ -68,9 +78,11 @@ def pack_transitions(batch_id, run_id, method, obs, actions, next_obs, r_ex, sca
     return msg
 
 
-def _integer(value, name, low):
-    if not math.isfinite(value) or value != int(value) or value < low:
-        raise ProtocolError(f"header field {name} must be an integer >= {low}, got {value!r}")
+def _integer(value, name, low, high):
+    """An integer header field within [low, high); ProtocolError otherwise (NaN included)."""
+    if not (low <= value < high and value == int(value)):
+        raise ProtocolError(f"header field {name} must be an integer from {low} to "
+                            f"{high - 1}, got {float(value)!r}", "header")
     return int(value)
 
 
@@ -80,62 +92,78 @@ def unpack_transitions(msg):
     data = np.asarray(msg.data, dtype=np.float64)
     if len(data) < len(TRANSITIONS_HEADER):
         raise ProtocolError(f"message of {len(data)} values is shorter than the header "
-                            f"({', '.join(TRANSITIONS_HEADER)})")
+                            f"({', '.join(TRANSITIONS_HEADER)})", "header")
     head = dict(zip(TRANSITIONS_HEADER, data[:len(TRANSITIONS_HEADER)]))
-    batch_id = _integer(head["batch_id"], "batch_id", 0)
-    run_id = _integer(head["run_id"], "run_id", 0)
-    method = _integer(head["method"], "method", 0)
-    if method >= len(METHODS):
-        raise ProtocolError(f"unknown method index {method}")
-    obs_size = _integer(head["obs_size"], "obs_size", 1)
-    act_size = _integer(head["act_size"], "act_size", 1)
-    seed = _integer(head["seed"], "seed", 0)
+    batch_id = _integer(head["batch_id"], "batch_id", 0, MAX_RUN_ID)
+    run_id = _integer(head["run_id"], "run_id", 0, MAX_RUN_ID)
+    method = _integer(head["method"], "method", 0, len(METHODS))
+    obs_size = _integer(head["obs_size"], "obs_size", 1, MAX_FEATURES + 1)
+    act_size = _integer(head["act_size"], "act_size", 1, MAX_FEATURES + 1)
+    seed = _integer(head["seed"], "seed", 0, MAX_RUN_ID)
+    normalise = _integer(head["normalise"], "normalise", 0, 2)
     width = 2 * obs_size + act_size + 1
     body = data[len(TRANSITIONS_HEADER):]
     if len(body) == 0 or len(body) % width:
         raise ProtocolError(f"{len(body)} values do not make rows of width {width} "
-                            f"(obs {obs_size} + action {act_size} + next obs {obs_size} + r_ex)")
+                            f"(obs {obs_size} + action {act_size} + next obs {obs_size} + r_ex)",
+                            "rows")
     if not np.all(np.isfinite(body)) or not math.isfinite(head["scale"]):
-        raise ProtocolError("the batch holds NaN or infinite values")
+        raise ProtocolError("the batch holds NaN or infinite values", NON_FINITE)
     rows = body.reshape(-1, width)
     return {"batch_id": batch_id, "run_id": run_id, "method": METHODS[method],
             "obs": rows[:, :obs_size],
             "actions": rows[:, obs_size:obs_size + act_size],
             "next_obs": rows[:, obs_size + act_size:-1], "r_ex": rows[:, -1],
-            "scale": float(head["scale"]), "seed": seed, "normalise": bool(head["normalise"])}
+            "scale": float(head["scale"]), "seed": seed, "normalise": bool(normalise)}
 
 
-def batch_id_of(msg):
-    """The batch id of a transitions or rewards message (None when unreadable)."""
-    if len(msg.data) and math.isfinite(msg.data[0]) and msg.data[0] >= 0:
-        return int(msg.data[0])
-    return None
+def ids_of(data):
+    """(batch_id, run_id) that the first two values of a transitions or rewards
+    message's ``data`` hold; -1 for each that is missing or no id."""
+    def exact(i):
+        value = data[i] if len(data) > i else -1.0
+        return int(value) if 0 <= value < MAX_RUN_ID and value == int(value) else -1
+    return exact(0), exact(1)
 
 
-def pack_rewards(batch_id, r_ex, r_im, r_aug):
-    rows = np.column_stack([r_ex, r_im, r_aug]).astype(np.float64)
+def rewards_ids(msg):
+    """(batch_id, run_id) an answer on ``<agent>/rewards`` is for; None without both."""
+    ids = ids_of(msg.data)
+    return None if -1 in ids else ids
+
+
+def _rewards_message(label, batch_id, run_id, rows):
     msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label=REWARDS_LABEL, size=len(rows), stride=rows.size),
+    msg.layout.dim = [MultiArrayDimension(label=label, size=len(rows), stride=rows.size),
                       MultiArrayDimension(label=",".join(REWARD_COLUMNS), size=3, stride=3)]
-    msg.data = _float64_data(np.concatenate([[float(batch_id)], rows.ravel()]))
+    msg.data = _float64_data(np.concatenate([[float(batch_id), float(run_id)], rows.ravel()]))
     return msg
 
 
-def pack_error(batch_id, message):
-    msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label=ERROR_PREFIX + message, size=0, stride=0)]
-    msg.data = [float(-1 if batch_id is None else batch_id)]
-    return msg
+def pack_rewards(batch_id, run_id, r_ex, r_im, r_aug):
+    return _rewards_message(REWARDS_LABEL, batch_id, run_id,
+                            np.column_stack([r_ex, r_im, r_aug]).astype(np.float64))
 
 
-def unpack_rewards(msg):
-    """(batch_id, r_ex, r_im, r_aug); ProtocolError carrying the node's error message."""
+def pack_error(batch_id, run_id, message):
+    """The answer to a batch the node refuses (ids -1 where it could not read them)."""
+    return _rewards_message(ERROR_PREFIX + message, batch_id, run_id, np.empty((0, 3)))
+
+
+def unpack_rewards(msg, rows):
+    """(r_ex, r_im, r_aug) of an answer that should hold ``rows`` rows; ProtocolError
+    carrying the node's error message, or saying what is wrong with the answer."""
     label = msg.layout.dim[0].label if msg.layout.dim else ""
     if label.startswith(ERROR_PREFIX):
-        raise ProtocolError(label[len(ERROR_PREFIX):])
-    data = np.asarray(msg.data, dtype=np.float64)
-    rows = data[1:].reshape(-1, 3)
-    return int(data[0]), rows[:, 0], rows[:, 1], rows[:, 2]
+        raise ProtocolError(f"refused: {label[len(ERROR_PREFIX):]}")
+    if label != REWARDS_LABEL:
+        raise ProtocolError(f"an answer labelled {label!r}, not {REWARDS_LABEL!r}")
+    body = np.asarray(msg.data, dtype=np.float64)[len(REWARDS_HEADER):]
+    if len(body) != 3 * rows:
+        raise ProtocolError(f"an answer of {len(body)} values for {rows} rows of "
+                            f"{', '.join(REWARD_COLUMNS)}")
+    body = body.reshape(rows, 3)
+    return body[:, 0], body[:, 1], body[:, 2]
 
 
 def _state_message(label, payload):
@@ -158,7 +186,7 @@ def _label_fields(msg):
         run = int(words[1].removeprefix("run="))
         request = int(words[2].removeprefix("request="))
     except (IndexError, ValueError):
-        raise ProtocolError(f"unreadable state message label {label!r}") from None
+        raise ProtocolError(f"unreadable state message label {label!r}", "label") from None
     return words[0], run, request, words[3] if len(words) > 3 else ""
 
 
@@ -166,7 +194,7 @@ def unpack_state_request(msg):
     """(kind, run_id, request_id, payload bytes); ProtocolError when unreadable."""
     kind, run, request, _ = _label_fields(msg)
     if kind not in STATE_KINDS:
-        raise ProtocolError(f"unknown state request {kind!r}")
+        raise ProtocolError(f"unknown state request {kind!r}", "label")
     return kind, run, request, bytes(msg.data)
 
 

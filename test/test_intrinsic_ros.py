@@ -61,9 +61,9 @@ def test_node_answers_like_in_process_and_refuses_malformed_batches(ros_launch, 
         publisher.publish(protocol.pack_transitions(batch_id, RUN, "prediction_error", obs,
                                                     actions, next_obs, r_ex, 0.3, 4, False))
         client.spin_until(lambda: len(answers) == batch_id + 1, message="rewards")
-        got_id, got_ex, got_im, got_aug = protocol.unpack_rewards(answers[-1])
+        assert protocol.rewards_ids(answers[-1]) == (batch_id, RUN)
+        got_ex, got_im, got_aug = protocol.unpack_rewards(answers[-1], len(r_ex))
         r_im, r_aug = local(obs, actions, next_obs, r_ex, 0.3)
-        assert got_id == batch_id
         np.testing.assert_array_equal(got_ex, r_ex)
         np.testing.assert_array_equal(got_im, r_im)
         np.testing.assert_array_equal(got_aug, r_aug)
@@ -79,12 +79,13 @@ def test_node_answers_like_in_process_and_refuses_malformed_batches(ros_launch, 
         publisher.publish(message)
         client.spin_until(lambda: len(answers) > count, message="error answer")
         try:
-            protocol.unpack_rewards(answers[-1])
+            protocol.unpack_rewards(answers[-1], 50)
             raise AssertionError("a malformed batch was answered with rewards")
         except protocol.ProtocolError as error:
             assert why in str(error)
     assert node.alive
-    assert "refused batch" in node.output()
+    node.wait_for_output(r"refused 3 message\(s\) on /train/transitions so far \(rows 1, "
+                         r"non-finite 1, method 1\)")
 
 
 def _train(ros_launch, out, label, algo, **params):
@@ -135,7 +136,8 @@ def test_a_non_finite_answer_stops_the_run_and_keeps_the_good_checkpoint(
         batch = protocol.unpack_transitions(msg)
         r_ex = batch["r_ex"]
         r_im = np.full(len(r_ex), 0.01 if batch["batch_id"] == 0 else 1e308)
-        publisher.publish(protocol.pack_rewards(batch["batch_id"], r_ex, r_im, r_ex + r_im))
+        publisher.publish(protocol.pack_rewards(batch["batch_id"], batch["run_id"], r_ex, r_im,
+                                                r_ex + r_im))
 
     fake.node.create_subscription(Float64MultiArray, "/train/transitions", answer, 10)
     states = fake.node.create_publisher(UInt8MultiArray, "/train/intrinsic_state_reply", 10)

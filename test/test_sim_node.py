@@ -265,14 +265,15 @@ def test_bad_commands_are_refused_and_the_node_keeps_running(ros_launch, ros_nod
         state = physics.cartpole_tick(*state, 0.0, params)
         k += 1
         assert (tick, got, applied) == (k, state, 0.0)
-        sim.wait_for_output(rf"refused non-finite command {re.escape(kind)} V")
+        sim.wait_for_output(rf"the last: non-finite \({re.escape(kind)} V\); 0 V applied")
     # a sample too short to hold a double (only a broken writer sends one): 0 V as well
     client.pub.publish(b"\x00\x01\x00\x00")
     (tick, got, applied), = client.take(1)
     state = physics.cartpole_tick(*state, 0.0, params)
     k += 1
     assert (tick, got, applied) == (k, state, 0.0)
-    sim.wait_for_output(r"refused a malformed command \(4 bytes\)")
+    sim.wait_for_output(r"refused 4 message\(s\) on /cartpole/cmd_voltage so far \(non-finite "
+                        r"3, malformed CDR 1\); the last: malformed CDR \(4 bytes\)")
     # a publisher of another type cannot reach the node: it is named in a warning, once
     # (from a second participant: one participant refuses two types on one topic)
     other = rclpy.Context()
