@@ -30,6 +30,7 @@ commands inside an epoch (the recorder's receive times).
 Prints tables and writes benchmarks/results/load_sims.json.
 """
 import argparse
+import bisect
 import statistics
 import sys
 import tempfile
@@ -153,17 +154,22 @@ def command_silences(bag, topics, rows):
     how many such silences last over :data:`SILENCE`; the silences at epoch ends (the
     update) are left out: epoch j ends with the (its total_samples)-th command. Times are
     the recorder's receive times (``at_s``: since the Unix epoch), so a pause of the
-    recorder counts too. None when the bag lacks commands."""
+    recorder counts too: then the commands after it come in a burst (``after_burst``: the
+    commands of the next second over the commands per second while sampling; about 1 when
+    the train node itself paused). None when the bag lacks commands."""
     with BagReader(str(bag)) as reader:
         times = [m.log_time for m in reader.messages(topics=topics)]
     ends = {row["total_samples"] for row in rows}
-    gaps = [((b - a) / 1e9, a / 1e9) for i, (a, b) in enumerate(zip(times, times[1:]), start=1)
+    gaps = [((times[i] - times[i - 1]) / 1e9, i) for i in range(1, len(times))
             if i not in ends]
     if len(times) != rows[-1]["total_samples"] or not gaps:
         return {"longest_command_silence_s": None, "command_silences_over_1s": None}
-    longest, at = max(gaps)
+    longest, i = max(gaps)
+    burst = bisect.bisect_left(times, times[i] + 10**9) - i
+    per_second = common.rate(len(times), sum(r["sample_time"] for r in rows))
     return {"longest_command_silence_s": round(longest, 3),
-            "longest_command_silence_at_s": round(at, 3),
+            "longest_command_silence_at_s": round(times[i - 1] / 1e9, 3),
+            "longest_command_silence_after_burst": round(burst / per_second, 2),
             "command_silences_over_1s": sum(g > SILENCE for g, _ in gaps)}
 
 
@@ -206,13 +212,14 @@ def print_tables(rounds, recorded):
         common.print_table(
             ["plants", "commands sent", "recorded", "drops", "states published", "recorded",
              "drops", "msgs/s", "payload MB/s", "bag MB/s", "bag MB", "slowdown",
-             "same training", "longest silence s", "> 1 s"],
+             "same training", "longest silence s", "burst after", "> 1 s"],
             [[recorded["plants"], bag["commands"]["sent"], bag["commands"]["recorded"],
               bag["commands"]["drops"], bag["states"]["published"], bag["states"]["recorded"],
               bag["states"]["drops"], f"{bag['plant_messages_per_s']:.0f}",
               f"{bag['payload_mb_per_s']:.2f}", f"{bag['bag_mb_per_s']:.2f}", bag["bag_mb"],
               f"{recorded['slowdown']:.2f}", "yes" if recorded["same_training"] else "no",
-              bag["longest_command_silence_s"], bag["command_silences_over_1s"]]])
+              bag["longest_command_silence_s"], bag.get("longest_command_silence_after_burst"),
+              bag["command_silences_over_1s"]]])
 
 
 def main():
@@ -247,6 +254,9 @@ def main():
     except RuntimeError as error:
         print(f"load_sims: error: {error}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print("load_sims: interrupted; every process stopped", file=sys.stderr)
+        return 130
     finally:
         lock.close()
     print_tables(rounds, recorded)
