@@ -131,10 +131,12 @@ class RunDir:
             return None
         existing = self.read_description()
         for key in IDENTITY_KEYS:
-            if existing.get(key) != description.get(key):
+            difference = _difference(key, existing.get(key), description.get(key))
+            if difference is not None:
+                where, theirs, ours = difference
                 raise RunDirError(
-                    f"{self.path} holds another run ({key} = {existing.get(key)!r}, this "
-                    f"one has {description.get(key)!r}); choose a new 'out' or delete it")
+                    f"{self.path} holds another run ({where} = {_shown(theirs)}, this one "
+                    f"has {_shown(ours)}); choose a new 'out' or delete it")
         return existing
 
     def describe(self, description):
@@ -199,7 +201,7 @@ class RunDir:
             lines.pop()
         for epoch, (number, row, text) in enumerate(lines, start=1):
             if row is None:
-                return f"line {number} is not a metrics row ({_shown(text)})"
+                return f"line {number} is not a metrics row ({_read_row(text)[1]})"
             if row["epoch"] != epoch:
                 return f"line {number} holds epoch {row['epoch']}, not {epoch}"
         return None
@@ -214,16 +216,8 @@ class RunDir:
         except OSError as error:
             raise RunDirError(f"{self.metrics_file}: cannot read it ({error.strerror})") \
                 from None
-        scanned = []
-        for number, line in enumerate(lines, start=1):
-            try:
-                row = json.loads(line)
-            except (ValueError, RecursionError):
-                row = None
-            if line.strip():
-                scanned.append((number, row if _is_metrics_row(row) else None,
-                                line.rstrip("\n")))
-        return scanned
+        return [(number, _read_row(line)[0], line.rstrip("\n"))
+                for number, line in enumerate(lines, start=1) if line.strip()]
 
     def repair_metrics(self, epochs, last_row=None):
         """Make metrics.jsonl hold exactly the rows of epochs 1…``epochs`` (those the
@@ -284,11 +278,39 @@ def _type_problem(where, value, kind):
     return None
 
 
-def _is_metrics_row(row):
-    """A metrics row: an object of numbers whose epoch is a whole number ≥ 1."""
-    return (isinstance(row, dict) and _is(row.get("epoch"), int) and row["epoch"] >= 1
-            and all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                    for v in row.values()))
+def _read_row(line):
+    """(row, None) from a line of metrics.jsonl, or (None, why it is not a metrics row:
+    an object of numbers whose epoch is a whole number ≥ 1)."""
+    try:
+        row = json.loads(line)
+    except (ValueError, RecursionError) as error:
+        return None, f"not JSON: {first_line(error)}"
+    problem = _metrics_row_problem(row)
+    return (None, problem) if problem else (row, None)
+
+
+def _metrics_row_problem(row):
+    if not isinstance(row, dict):
+        return f"{_shown(row)} is not an object"
+    if not (_is(row.get("epoch"), int) and row["epoch"] >= 1):
+        return f"'epoch' is {_shown(row.get('epoch'))}, not a whole number ≥ 1"
+    for key, value in row.items():
+        if not isinstance(value, (int, float)) or isinstance(value, bool):
+            return f"{_shown(key)} is {_shown(value)}, not a number"
+    return None
+
+
+def _difference(where, theirs, ours):
+    """(where, theirs, ours) of the first difference of two values (into mappings), or
+    None when they are equal."""
+    if theirs == ours:
+        return None
+    if isinstance(theirs, dict) and isinstance(ours, dict):
+        for key in sorted(set(theirs) | set(ours), key=str):
+            found = _difference(f"{where}.{key}", theirs.get(key), ours.get(key))
+            if found is not None:
+                return found
+    return where, theirs, ours
 
 
 def description_problem(description, required=()):
@@ -370,7 +392,7 @@ def checkpoint_problem(state, like=None):
         if problem:
             return problem
     row = state.get("row")
-    if row is not None and not (_is_metrics_row(row) and row["epoch"] == state["epoch"]):
+    if row is not None and (_metrics_row_problem(row) or row["epoch"] != state["epoch"]):
         return f"'row' is not the metrics row of epoch {state['epoch']}"
     problem = _generator_problem(state.get("env_random_state"))
     if problem is not None:

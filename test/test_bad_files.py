@@ -149,6 +149,14 @@ def _tally(kind, how, outcomes):
     return harmless
 
 
+def _summary(kind):
+    """'cut 41 (41 refused), flip …' of file ``kind``."""
+    counts = COUNTS[kind]
+    return f"{kind}: " + ", ".join(
+        f"{how} {counts[how]} ({counts[how + ' harmless']} harmless, "
+        f"{counts[how + ' refused']} refused)" for how in ("cut", "flip", "edit") if counts[how])
+
+
 def _same(a, b):
     if isinstance(a, dict):
         return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
@@ -257,7 +265,7 @@ def test_damaged_run_files_are_read_or_refused_in_one_line(pristine, tmp_path):
             if name == "checkpoint.pt" and outcomes["load"] == "ok":
                 # a flip the CRC check let through changed nothing torch reads
                 assert how == "flip" and _same(RunDir(case).load_checkpoint(), state)
-        print(f"\n{name}: {dict(COUNTS[name])}")
+        print(f"\n{_summary(name)}")
     print(f"harmless edits: {dict(harmless_edits)}")
     for name in ("checkpoint.pt", "run.json"):    # cut short, it never passes for whole
         assert COUNTS[name]["cut refused"] == COUNTS[name]["cut"]
@@ -341,7 +349,7 @@ def test_damaged_bags_are_read_or_refused_in_one_line(tmp_path, pristine):
             whole = [(m.topic, m.data) for m in reader.messages()]
             chunks = [(c.chunk_start_offset, c.chunk_start_offset + c.chunk_length)
                       for c in reader._summary.chunk_indexes]
-        cases = _truncations(data, len(data) // 5) + _flips(data, 300, rng)
+        cases = _truncations(data, 400) + _flips(data, 300, rng)
         foreign = str(tmp_path / "foreign.mcap")
         _foreign_bag(foreign)
         cases += [("empty", b""), ("not MCAP", b"PK\x03\x04 a zip, not a bag" * 9),
@@ -358,7 +366,7 @@ def test_damaged_bags_are_read_or_refused_in_one_line(tmp_path, pristine):
                 at = next(i for i in range(len(data)) if content[i] != data[i])
                 if any(start <= at < end for start, end in chunks):
                     assert read_all() == whole          # chunks are CRC-checked
-        print(f"\n{kind}: {dict(COUNTS[kind])}")
+        print(f"\n{_summary(kind)}")
     with open(case, "wb") as handle:               # a killed recorder: recover is named
         handle.write(data[:len(data) - 100])
     with pytest.raises(BagError, match=rf"is cut off .*ros2 run rl_agent recover {case}"):
