@@ -2,7 +2,7 @@
 random moments, then check what survived and what was lost (docs/reliability.md).
 
     python benchmarks/fault_injection.py [--trials 20] [--kinds sim train …]
-        [--signals KILL TERM INT STOP] [--seed 0] [--name fault_injection]
+        [--signals KILL TERM INT STOP] [--seed 0] [--parallel 1] [--name fault_injection]
 
 A trial starts the system (2 sims, the IM node, the recorder, the train node: PPO with
 prediction error on CartpoleStabShort-v0, a few short epochs) in a run directory of its
@@ -13,12 +13,14 @@ one signal to one process of the kind, and then checks:
   survives: the supervisor starts it again and the run goes on), with one ``system:``
   line naming what died and why, and a conventional exit status;
 - no process of the run is left;
-- the same command then resumes and finishes; metrics.jsonl holds every epoch exactly
-  once; every bag opens, after ``recover`` where the system's line said to run it.
+- the same command then resumes and finishes (a run that survived has finished already);
+  metrics.jsonl holds every epoch exactly once; every bag opens, after ``recover`` where
+  the system's line said to run it.
 
 SIGSTOP stops a child for good (the supervisor takes a child stopped 5 s for dead);
 the supervisor itself is continued after a few seconds (nobody else could). Trials are
-spread evenly over the signals. Prints a table per kind and signal and writes
+spread evenly over the signals; ``--parallel`` runs several at once (each system has a
+ROS domain of its own). Prints a table per kind and signal and writes
 ``benchmarks/results/<name>.json`` with every trial.
 """
 import argparse
@@ -33,6 +35,7 @@ import sys
 import tempfile
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 from common import command_line, print_table, write_results
@@ -50,7 +53,7 @@ SYSTEM_PARAMETERS = {"num_plants": 2, "algo": "ppo", "task": "CartpoleStabShort-
 START_TIMEOUT = 120.0        # s until the first epoch (2 shared cores, 5 processes)
 RUN_TIMEOUT = 400.0          # s for a whole run
 LINGER_SEC = 10.0            # a process of the run still there this long after: left over
-STATUS = re.compile(r"^system: .*$", re.M)
+STATUS = re.compile(r"^system: (?:stopped|finished|error).*$", re.M)
 
 
 def survives(kind, signame):
@@ -127,7 +130,7 @@ class Run:
     def output(self):
         return self.log.read_text(errors="replace")
 
-    def find(self, kind, timeout=30.0):
+    def find(self, kind, rng, timeout=30.0):
         """The pid of a process of ``kind`` (a random one of several), or None."""
         if KINDS[kind] is None:
             return self.process.pid
@@ -135,7 +138,7 @@ class Run:
         while time.monotonic() < deadline and self.process.poll() is None:
             pids = [p for p in descendants(self.process.pid) if KINDS[kind] in command_of(p)]
             if pids:
-                return random.choice(pids)
+                return rng.choice(sorted(pids))
             time.sleep(0.1)
         return None
 
@@ -218,25 +221,25 @@ def audit_bags(out, said_recover):
     return len(bags), problems
 
 
-def trial(kind, signame, workdir, stop_limit):
-    """Run one trial; a dict of what happened."""
+def trial(kind, signame, workdir, stop_limit, rng):
+    """Run one trial (its random moments from ``rng``); a dict of what happened."""
     out = os.path.join(workdir, "run")
     first = Run(out, os.path.join(workdir, "first.log"))
     record = {"kind": kind, "signal": signame, "problems": []}
     try:
-        if random.random() < 0.25:
-            delay = random.uniform(0.5, 5.0)
+        if rng.random() < 0.25:
+            delay = rng.uniform(0.5, 5.0)
             record["moment"] = f"start-up + {delay:.1f} s"
             time.sleep(delay)
         else:
-            epoch = random.randint(1, EPOCHS - 1)
-            delay = random.uniform(0.0, 1.0)
+            epoch = rng.randint(1, EPOCHS - 1)
+            delay = rng.uniform(0.0, 1.0)
             record["moment"] = f"epoch {epoch} + {delay:.1f} s"
             if not first.wait_for(rf"^epoch {epoch}/", START_TIMEOUT):
                 record["problems"].append(f"never reached epoch {epoch}: {first.output()[-300:]}")
                 return record
             time.sleep(delay)
-        target = first.find(kind)
+        target = first.find(kind, rng)
         if target is None or first.process.poll() is not None:
             record["skipped"] = "the run ended before the fault"
             return record
@@ -244,7 +247,7 @@ def trial(kind, signame, workdir, stop_limit):
         faulted = time.monotonic()
         os.kill(target, signum)
         if signame == "STOP" and kind == "system":
-            time.sleep(random.uniform(1.0, 4.0))
+            time.sleep(rng.uniform(1.0, 4.0))
             os.kill(target, signal.SIGCONT)
         code = first.wait(RUN_TIMEOUT)
         if code is None:
@@ -274,15 +277,8 @@ def trial(kind, signame, workdir, stop_limit):
         said_recover = "ros2 run rl_agent recover" in record["line"]
         count, problems = audit_bags(out, said_recover)
         record["problems"] += problems
-        second = Run(out, os.path.join(workdir, "resume.log"))
-        resumed = second.wait(RUN_TIMEOUT)
-        if resumed is None:
-            second.kill_everything()
-        record["resume_status"] = resumed
-        if resumed != 0:
-            record["problems"].append(f"resume: exit {resumed}: {second.output()[-400:]}")
-        if second.left_over():
-            record["problems"].append("resume left processes running")
+        if code != 0 or epochs_of(out) != list(range(1, EPOCHS + 1)):     # else: done
+            resume(out, workdir, record)
         epochs = epochs_of(out)
         record["epochs"] = epochs
         if epochs != list(range(1, EPOCHS + 1)):
@@ -297,6 +293,38 @@ def trial(kind, signame, workdir, stop_limit):
     finally:
         if first.process.poll() is None:
             first.kill_everything()
+
+
+def resume(out, workdir, record):
+    """The same command again: it must resume the run and finish it."""
+    second = Run(out, os.path.join(workdir, "resume.log"))
+    resumed = second.wait(RUN_TIMEOUT)
+    if resumed is None:
+        second.kill_everything()
+    record["resume_status"] = resumed
+    if resumed != 0:
+        record["problems"].append(f"resume: exit {resumed}: {second.output()[-400:]}")
+    if second.left_over():
+        record["problems"].append("resume left processes running")
+
+
+def run_trial(number, kind, signame, args):
+    """A trial in a folder of its own (kept when something went wrong), again when the
+    fault came after the run had ended."""
+    rng = random.Random(f"{args.seed}-{number}")
+    workdir = tempfile.mkdtemp(prefix=f"fault-{kind}-{signame}-")
+    for _ in range(3):
+        result = trial(kind, signame, workdir, args.stop_limit, rng)
+        if "skipped" not in result:
+            break
+        shutil.rmtree(workdir)
+        os.makedirs(workdir)
+    result["number"] = number
+    if result["problems"]:
+        result["kept"] = workdir
+    else:
+        shutil.rmtree(workdir, ignore_errors=True)
+    return result
 
 
 def summarise(trials):
@@ -326,31 +354,27 @@ def main(argv=None):
     parser.add_argument("--stop-limit", type=float, default=30.0,
                         help="seconds within which a failed system must have stopped")
     parser.add_argument("--name", default="fault_injection")
+    parser.add_argument("--parallel", type=int, default=1,
+                        help="trials at once (each system has its own ROS domain)")
     parser.add_argument("--json", help="write the trials here instead of benchmarks/results")
     args = parser.parse_args(argv)
-    random.seed(args.seed)
-    trials = []
     started = time.monotonic()
     plan = [(kind, args.signals[i % len(args.signals)])
             for kind in args.kinds for i in range(args.trials)]
-    for number, (kind, signame) in enumerate(plan, 1):
-        workdir = tempfile.mkdtemp(prefix=f"fault-{kind}-{signame}-")
-        for _ in range(3):               # a fault that came after the run ended: again
-            result = trial(kind, signame, workdir, args.stop_limit)
-            if "skipped" not in result:
-                break
-            shutil.rmtree(workdir)
-            os.makedirs(workdir)
-        trials.append(result)
-        verdict = "ok" if not result["problems"] else "PROBLEM " + "; ".join(result["problems"])
-        print(f"[{number}/{len(plan)}] {kind} SIG{signame} at {result.get('moment')}: "
-              f"exit {result.get('exit_status')} in {result.get('stop_seconds')} s, "
-              f"{'survived' if result.get('survived') else result.get('line', '')!s}: "
-              f"{verdict}", flush=True)
-        if not result["problems"]:
-            shutil.rmtree(workdir, ignore_errors=True)
-        else:
-            print(f"  kept {workdir}", flush=True)
+    trials = []
+    with ThreadPoolExecutor(args.parallel) as pool:
+        futures = [pool.submit(run_trial, number, kind, signame, args)
+                   for number, (kind, signame) in enumerate(plan, 1)]
+        for future in as_completed(futures):
+            result = future.result()
+            trials.append(result)
+            verdict = ("ok" if not result["problems"] else
+                       f"PROBLEM (kept {result['kept']}): " + "; ".join(result["problems"]))
+            print(f"[{len(trials)}/{len(plan)}] {result['kind']} SIG{result['signal']} at "
+                  f"{result.get('moment')}: exit {result.get('exit_status')} in "
+                  f"{result.get('stop_seconds')} s, {result.get('line') or 'no line'}: "
+                  f"{verdict}", flush=True)
+    trials.sort(key=lambda t: t["number"])
     rows = summarise(trials)
     print_table(list(rows[0]), [[str(v) for v in r.values()] for r in rows])
     data = {"command": command_line(__file__, argv), "system_parameters": SYSTEM_PARAMETERS,

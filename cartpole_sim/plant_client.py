@@ -13,6 +13,7 @@ come back (a sim the ``system`` supervisor restarted, a bridge whose link return
 configures it again and goes on; one that does not come back raises
 :class:`PlantTimeoutError` naming it.
 """
+import math
 import time
 from collections import deque
 
@@ -88,23 +89,15 @@ class RemotePlants:
         self._commands = 0
 
     # -- connection -----------------------------------------------------------------------
-    def _spin_until(self, done, what, timeout=None):
-        """:func:`wait_for_plants` with the plants' ``timeout`` unless told otherwise."""
-        wait_for_plants(self.executor, done, what, self.timeout if timeout is None else timeout)
-
-    def _silent(self, indices, expected):
-        """'plant /a, /b' of the plants in ``indices`` whose inbox holds < ``expected``."""
-        return self._names([i for i in indices if len(self._pending[i]) < expected])
-
     def connect(self):
         """Wait until every plant's topics, reset and parameter services are matched, then
         read the plants' ``mode`` (JobError unless all declare the same one)."""
         for ns, client, publisher, subscription in zip(
                 self.namespaces, self._reset_clients, self._publishers, self._subscriptions):
-            self._spin_until(lambda: client.service_is_ready()
-                             and publisher.get_subscription_count() > 0
-                             and subscription.get_publisher_count() > 0,
-                             f"plant {ns}")
+            wait_for_plants(self.executor, lambda: client.service_is_ready()
+                            and publisher.get_subscription_count() > 0
+                            and subscription.get_publisher_count() > 0,
+                            f"plant {ns}", self.timeout)
         self._parameters.connect()
         self._settle_sharing()
         self.mode, self._declared = self._parameters.read_mode()
@@ -237,11 +230,13 @@ class RemotePlants:
         ``indices``, after checking that each is alone (JobError otherwise). A plant that
         refuses because it sees itself shared (``contract.REFUSED``) while this node sees
         it alone is asked again for up to SHARING_SETTLE_SEC: its view of a killed
-        process's endpoints may lag ours."""
+        process's endpoints may lag ours. A plant that fails its reset (a bridge whose
+        link is down, reconnecting) is asked again until ``timeout`` has passed since its
+        first failure, then JobError with its words."""
         deadline = time.monotonic() + SHARING_SETTLE_SEC
         answer_within = (max(self.timeout, contract.REALTIME_RESET_SEC)
                          if self.mode == "realtime" else self.timeout)
-        responses, asking, silent = {}, list(indices), []
+        responses, asking, silent, patience = {}, list(indices), [], {}
         while asking:
             self._check_alone(asking)
             futures = {i: self._reset_clients[i].call_async(Trigger.Request()) for i in asking}
@@ -253,10 +248,17 @@ class RemotePlants:
                     silent.append(i)
                     continue
                 response = future.result()
+                now = time.monotonic()
                 if response.success:
                     responses[i] = response
-                elif (response.message.startswith(contract.REFUSED)
-                      and time.monotonic() < deadline):
+                elif response.message.startswith(contract.REFUSED) and now < deadline:
+                    asking.append(i)
+                elif now < patience.get(i, math.inf):
+                    if i not in patience:
+                        patience[i] = now + self.timeout
+                        self.node.get_logger().warning(
+                            f"plant {self.namespaces[i]} failed to reset ({response.message}); "
+                            f"asking again for up to {self.timeout:g} s")
                     asking.append(i)
                 else:
                     raise JobError(f"plant {self.namespaces[i]} failed to reset: "

@@ -97,7 +97,7 @@ def main(argv=None):
     try:
         processes, isolate = commands(parse_launch_parameters(argv))
     except UsageError as error:
-        print(f"system: error: {error}\n{USAGE}", file=sys.stderr)
+        print(f"system: error: {error} (see --help)", file=sys.stderr)
         return 2
     env = dict(os.environ)
     held = None                                         # the domain's lock, to the end

@@ -3,6 +3,7 @@ driver in their own processes, over real TCP and DDS) with the classical control
 with a trained TRPO policy, and ``train`` for 2 epochs on a bridge."""
 import json
 import re
+import signal
 from pathlib import Path
 
 import pytest
@@ -56,17 +57,24 @@ def test_a_trained_policy_holds_the_pole_and_train_runs_through_the_bridge(ros_l
     fraction = float(re.search(r"run: mean return [\d.]+ \(([\d.]+) of max\)",
                                run.stdout()).group(1))
     assert fraction >= 0.9, run.stdout()[-2000:]
-    # and train learns on it: 2 epochs of 2 episodes, each reset by the bridge
+    # and train learns on it: 3 epochs of 2 episodes, each reset by the bridge; the device
+    # dies after the first epoch and comes back: the run loses that episode, not the run
     out = tmp_path / "run"
     train = ros_launch("rl_agent", "train", label="train", params={
-        "algo": "ppo", "task": "CartpoleStabShort-v0", "epochs": 2, "seed": 1,
+        "algo": "ppo", "task": "CartpoleStabShort-v0", "epochs": 3, "seed": 1,
         "plants": "[/cartpole_0]", "out": out, "episodes_per_update": 2,
-        "train_v_iters": 5})
+        "train_v_iters": 5, "timeout": 3.0})
+    train.wait_for_output(r"^epoch 1/3", timeout=REHEARSE_TIMEOUT)
+    device.stop(signal.SIGKILL)
+    bridge.wait_for_output(r"link fault")
+    device = ros_launch("hw_bridge", "fake_device", "--port", port, "--hold-upright",
+                        label="device_again")
     assert train.wait(REHEARSE_TIMEOUT) == 0, train.output()[-3000:]
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    assert [row["epoch"] for row in rows] == [1, 2] and "1 realtime plant(s)" in train.stdout()
+    assert [row["epoch"] for row in rows] == [1, 2, 3] and "1 realtime plant(s)" in train.stdout()
     assert all(row["episodes"] == 2 and row["samples"] > 0 for row in rows)
-    assert bridge.output().count("reset: episode=") == 5     # the run's and one per episode
+    assert sum(row["lost_episodes"] for row in rows) <= 1, rows    # 0: died in a reset
+    assert re.search(r"reconnected to 127\.0\.0\.1:\d+", bridge.output())
     assert "Traceback" not in run.output() + train.output() + bridge.output()
 
 

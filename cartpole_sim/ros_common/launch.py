@@ -20,7 +20,6 @@ import time
 
 STOP_SIGNALS = ((signal.SIGINT, 5.0), (signal.SIGTERM, 3.0), (signal.SIGKILL, 2.0))
 PR_SET_PDEATHSIG = 1
-BOOLEANS = ("true", "false")
 
 
 class UsageError(ValueError):
@@ -42,14 +41,6 @@ def parse_launch_parameters(argv):
         else:
             raise UsageError(f"only '-p name:=value' parameters are understood, got {rest[0]!r}")
     return values
-
-
-def boolean_parameter(values, name):
-    """The launcher parameter ``name`` of ``values`` as a bool (UsageError otherwise)."""
-    if values[name] not in BOOLEANS:
-        raise UsageError(f"invalid value {values[name]!r} for parameter '{name}'; "
-                         f"valid values: {', '.join(BOOLEANS)}")
-    return values[name] == "true"
 
 
 def ros2_command(package, executable, *args):
