@@ -3,7 +3,7 @@
     ros2 run intrinsic_reward node --ros-args -p method:=prediction_error -p agent:=/train
 
 Subscribes ``<agent>/transitions`` and answers every batch on ``<agent>/rewards`` with
-``[r_ex, r_im, r_aug]`` per row and the same batch id (layout: intrinsic_reward.protocol).
+``[r_ex, r_im, r_aug]`` per row and the same batch and run ids (intrinsic_reward.protocol).
 Parameters: ``method`` (``prediction_error`` | ``surprisal``), ``scale`` (C of eq. 4.1
 for batches whose header leaves it to the node, i.e. sends a negative scale; the agents
 send their own, decayed C), ``agent`` (the agent's namespace, default ``/train``),

@@ -248,11 +248,12 @@ def test_the_im_node_refuses_and_counts_bad_batches_and_goes_on(ros_launch, ros_
     client.wait_for_publishers("/train/rewards")
 
     def publish_all(pub, samples, topic, total):
-        """Publish in bursts the queues hold; wait until the node counted ``total``."""
+        """Publish in bursts the queues hold (waiting until the node counted each); the
+        counts once it said ``total``."""
         for start in range(0, len(samples), 50):
             for sample in samples[start:start + 50]:
                 pub.publish(sample)
-            client.spin_for(0.2)
+            refused(node, topic, total - len(samples) + len(samples[:start + 50]))
         return refused(node, topic, total)
 
     # malformed CDR: never reaches the callback, counted
@@ -275,7 +276,8 @@ def test_the_im_node_refuses_and_counts_bad_batches_and_goes_on(ros_launch, ros_
     for msg in bad:
         publisher.publish(msg)
         client.spin_for(0.01)
-    client.spin_until(lambda: len(answers) == len(bad), message="an error per bad batch")
+    # (>=: the answers to the two HUGE_CLAIMS read as empty batches may come in late)
+    client.spin_until(lambda: len(answers) >= len(bad), message="an error per bad batch")
     assert all(a.layout.dim[0].label.startswith(protocol.ERROR_PREFIX) for a in answers)
     counts = refused(node, "/train/transitions", len(raw) + len(bad))
     new = {reason: n - so_far.get(reason, 0) for reason, n in counts.items()}
