@@ -15,6 +15,7 @@ import struct
 
 import pytest
 import torch
+from mcap.reader import make_reader
 from mcap.writer import Writer as McapWriter
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -347,8 +348,9 @@ def test_damaged_bags_are_read_or_refused_in_one_line(tmp_path, pristine):
         data = open(source, "rb").read()
         with BagReader(source) as reader:
             whole = [(m.topic, m.data) for m in reader.messages()]
+        with open(source, "rb") as handle:
             chunks = [(c.chunk_start_offset, c.chunk_start_offset + c.chunk_length)
-                      for c in reader._summary.chunk_indexes]
+                      for c in make_reader(handle).get_summary().chunk_indexes]
         cases = _truncations(data, 400) + _flips(data, 300, rng)
         foreign = str(tmp_path / "foreign.mcap")
         _foreign_bag(foreign)

@@ -64,22 +64,20 @@ class BagReader:
                            f"with: ros2 run rl_agent recover {self.path} OUT.mcap")
         problem = self._summary_problem()
         if problem is not None:
-            raise BagError(f"{self.path} is damaged ({problem}); ros2 run rl_agent recover "
-                           f"{self.path} OUT.mcap keeps the rest")
+            raise self._damaged(problem)
         self._file.seek(0)
         try:
             self._reader = make_reader(self._file, validate_crcs=True)
             self.header = self._reader.get_header()
             summary = self._reader.get_summary()
         except READ_ERRORS as error:
-            raise BagError(f"{self.path} is damaged ({first_line(error)})") from None
+            raise self._damaged(first_line(error)) from None
         if summary is None or summary.statistics is None:
             raise BagError(f"{self.path} has no summary; rewrite it with: "
                            f"ros2 run rl_agent recover {self.path} OUT.mcap")
         problem = self._chunks_problem(summary.chunk_indexes)
         if problem is not None:
-            raise BagError(f"{self.path} is damaged ({problem}); ros2 run rl_agent recover "
-                           f"{self.path} OUT.mcap keeps the rest")
+            raise self._damaged(problem)
         statistics = summary.statistics
         self._summary = summary
         self.message_count = statistics.message_count
@@ -93,7 +91,11 @@ class BagReader:
             self.metadata = {record.name: dict(record.metadata)
                              for record in self._reader.iter_metadata()}
         except READ_ERRORS as error:
-            raise BagError(f"{self.path}: unreadable metadata ({first_line(error)})") from None
+            raise self._damaged(f"unreadable metadata: {first_line(error)}") from None
+
+    def _damaged(self, problem):
+        return BagError(f"{self.path} is damaged ({problem}); ros2 run rl_agent recover "
+                        f"{self.path} OUT.mcap keeps the rest")
 
     def _chunks_problem(self, indexes):
         """What is wrong with a chunk's header as its index describes it (sizes the mcap
@@ -149,7 +151,7 @@ class BagReader:
                 yield BagMessage(channel.topic, message.log_time, message.publish_time,
                                  message.data)
         except READ_ERRORS as error:
-            raise BagError(f"{self.path} is damaged ({first_line(error)})") from None
+            raise self._damaged(first_line(error)) from None
 
     def damage(self):
         """What of the bag cannot be read (``salvage.LostSpan`` s, [] for a sound bag):

@@ -73,7 +73,7 @@ def read_run_metrics(path):
         try:
             description, fields = run_metadata(reader.metadata)
         except BagError as error:
-            raise BagError(f"{path}: {error}") from None
+            raise BagError(f"{path}: {error}; report on the run directory instead") from None
         if not isinstance(description, dict):
             raise BagError(f"{path} has no run description (record it with "
                            "-p metadata:=<run directory>/run.json)")
