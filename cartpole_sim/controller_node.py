@@ -17,7 +17,8 @@ from cartpole_sim.controller import SwingUpBalanceController, drive_episode
 from cartpole_sim.ros_common.params import (EPISODES_MAX, SEED_MAX, TIMEOUT_MAX, ParamSpec,
                                             declare_parameters)
 from cartpole_sim.ros_common.process import run_job
-from cartpole_sim.plant_client import make_task_env, parse_plants, timing_summary
+from cartpole_sim.plant_client import make_task_env, timing_summary
+from cartpole_sim.plant_names import parse_plants
 
 CARTPOLE_TASKS = tuple(t for t, spec in tasks.TASKS.items() if spec.plant == "cartpole")
 PARAMETERS = (

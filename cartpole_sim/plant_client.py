@@ -27,12 +27,12 @@ from std_srvs.srv import Trigger
 from cartpole_sim import contract, tasks
 from cartpole_sim.plant_parameters import PlantParameters, PlantTimeoutError, wait_for_plants
 from cartpole_sim.ros_common.names import normalise_namespace, topic_name
-from cartpole_sim.ros_common.params import PARTICIPANTS_MAX, ParameterError, ParamSpec
+from cartpole_sim.ros_common.params import ParameterError
 from cartpole_sim.ros_common.process import JobError
+from cartpole_sim.ros_common.refusals import MALFORMED_CDR, RefusalCounter, say_periodically
 from cartpole_sim.ros_common.waiting import spin_for, spin_until, spin_while_waiting
 
 TRANSPORTS = ("ros", "local")      # plants over ROS, or the same number in-process
-PLANTS_DEFAULT = ["/cartpole"]
 SHARING_CHECK_PERIOD = 20           # commands between checks that each plant is alone
 # A killed process's endpoints stay in the ROS graph until its DDS participant lease ends
 # (Fast DDS: 20 s), e.g. a resumed run's own killed predecessor: at connect, a sharing
@@ -74,6 +74,10 @@ class RemotePlants:
         self._pending = [[] for _ in self.namespaces]        # decoded new states
         self._last_tick = [-1] * self.num_envs
         self._codec = contract.JointStateCdr()
+        self._refusals = [RefusalCounter(topic_name(ns, contract.JOINT_STATES_TOPIC),
+                                         node.get_logger().warning, then="skipped")
+                          for ns in self.namespaces]
+        say_periodically(node, *self._refusals)
         self._publishers = [node.create_publisher(
             Float64, topic_name(ns, contract.CMD_VOLTAGE_TOPIC),
             contract.COMMAND_QOS) for ns in self.namespaces]
@@ -270,10 +274,18 @@ class RemotePlants:
     def _collect(self, i, count):
         """Move plant i's new states (ticks after the last one taken) from the inbox into
         its pending list; True once ``count`` are pending. Ticks skipped in plant time
-        count as ``state_gaps``."""
+        count as ``state_gaps``; a sample that is not a cart-pole state is refused,
+        counted and logged (``ros_common.refusals``)."""
         inbox, pending = self._inbox[i], self._pending[i]
         while inbox and len(pending) < count:
-            tick, state, _ = self._codec.unpack(inbox.popleft())
+            try:
+                tick, state, _ = self._codec.unpack(inbox.popleft())
+            except ValueError as error:     # off the tick grid, not a cart-pole state
+                self._refusals[i].refuse("not a cart-pole state", str(error))
+                continue
+            except RuntimeError:            # rclpy cannot deserialize it
+                self._refusals[i].refuse(MALFORMED_CDR)
+                continue
             if tick > self._last_tick[i]:
                 self.state_gaps += tick - self._last_tick[i] - 1
                 self._last_tick[i] = tick
@@ -390,35 +402,6 @@ class RemotePlants:
         for entity in self._reset_clients:
             self.node.destroy_client(entity)
         self._parameters.destroy()
-
-
-def parse_plants(value):
-    """Plant namespaces from a ROS string array or one comma-separated string."""
-    names = value.split(",") if isinstance(value, str) else list(value)
-    names = [n.strip() for n in names if n.strip()]
-    if not names:
-        raise ParameterError("parameter 'plants' needs at least one namespace, "
-                             "e.g. -p plants:=\"[/cartpole_0, /cartpole_1]\"")
-    try:
-        return [normalise_namespace(n) for n in names]
-    except ValueError as error:
-        raise ParameterError(f"invalid value for parameter 'plants': {error}") \
-            from None
-
-
-PLANTS = ParamSpec("plants", PLANTS_DEFAULT, list, minimum=1, maximum=PARTICIPANTS_MAX,
-                   description="namespaces of the plants, e.g. \"[/cartpole_0, /cartpole_1]\"")
-
-
-def checked_plants(value):
-    """The namespaces of a checked :data:`PLANTS` value, normalised; ParameterError when
-    one is not a namespace or one is named twice."""
-    plants = parse_plants(value)
-    twice = sorted({ns for ns in plants if plants.count(ns) > 1})
-    if twice:
-        raise ParameterError(f"invalid value for parameter 'plants': {twice[0]} is named "
-                             "twice; every plant must be a process of its own")
-    return plants
 
 
 def check_transport(task_id, transport):

@@ -14,8 +14,9 @@ import numpy as np
 import torch
 
 from cartpole_sim import physics, tasks
-from cartpole_sim.plant_client import (PLANTS, TRANSPORTS, check_transport, checked_plants,
-                                       make_task_env, timing_summary)
+from cartpole_sim.plant_client import (TRANSPORTS, check_transport, make_task_env,
+                                       timing_summary)
+from cartpole_sim.plant_names import PLANTS, checked_plants
 from cartpole_sim.ros_common.params import (EPISODES_MAX, SEED_MAX, TIMEOUT_MAX, ParamSpec,
                                             StartupError, declare_parameters)
 from cartpole_sim.ros_common.process import run_job
@@ -23,7 +24,8 @@ from rl_agent import config as configs
 from rl_agent.algorithms.registry import ALGORITHM_CLASSES
 from rl_agent.algorithms.rollout import collect_episodes
 from rl_agent.recording.format import first_line
-from rl_agent.run_dir import RunDir, RunDirError, load_checkpoint_file
+from rl_agent.run_dir import RunDir, RunDirError
+from rl_agent.run_files import load_checkpoint_file
 
 PARAMETERS = (
     ParamSpec("checkpoint", "", str, description="run directory or checkpoint.pt"),

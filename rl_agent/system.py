@@ -131,6 +131,7 @@ def stop_line(group, code, processes):
     recorder = group.processes.get("record")
     if recorder is not None and recorder.returncode is not None and recorder.returncode < 0:
         bag = next(a.split(":=", 1)[1] for a in processes["record"] if a.startswith("out:="))
-        line += (f"; the bag {bag} was cut off: ros2 run rl_agent recover {bag} "
-                 f"{bag[:-len('.mcap')]}-recovered.mcap keeps its complete chunks")
+        if os.path.exists(bag):           # a recorder killed before it opened one has none
+            line += (f"; the bag {bag} was cut off: ros2 run rl_agent recover {bag} "
+                     f"{bag[:-len('.mcap')]}-recovered.mcap keeps its complete chunks")
     return line + "; the same command resumes the run"

@@ -17,8 +17,8 @@ import torch
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from cartpole_sim import physics, tasks
-from cartpole_sim.plant_client import (PLANTS, TRANSPORTS, check_transport, checked_plants,
-                                       make_task_env)
+from cartpole_sim.plant_client import TRANSPORTS, check_transport, make_task_env
+from cartpole_sim.plant_names import PLANTS, checked_plants
 from cartpole_sim.ros_common.params import (SEED_MAX, THREADS_MAX, TIMEOUT_MAX, ParameterError,
                                             ParamSpec, StartupError, declare_parameters,
                                             parameter_overrides)

@@ -18,6 +18,7 @@ import signal
 import sys
 import tempfile
 import threading
+import warnings
 from typing import Any, Callable
 
 from cartpole_sim.ros_common.params import StartupError
@@ -105,7 +106,34 @@ def init_rclpy(args):
             return
     detail = str(error).replace("failed to initialize rcl: ", "").split(", at /")[0]
     detail = detail.split(". Error:")[0].strip()
+    if security_asked():
+        raise StartupError(f"cannot start with ROS_SECURITY_ENABLE=true ({detail}): "
+                           f"{NO_SECURITY}")
     raise StartupError(f"invalid ROS arguments: {detail}")
+
+
+NO_SECURITY = ("these wheels' Fast DDS is built without DDS security (docs/reliability.md); "
+               "unset ROS_SECURITY_ENABLE")
+
+
+def security_asked():
+    """Whether the environment asks for DDS security (SROS2)."""
+    return os.environ.get("ROS_SECURITY_ENABLE", "").lower() == "true"
+
+
+def create_node(make):
+    """``make()`` (a node), with rcl's failure to create one as a StartupError: the
+    only one seen is DDS security asked of these wheels."""
+    try:
+        with warnings.catch_warnings():    # rclpy warns of the half-made node it tears down
+            if security_asked():
+                warnings.simplefilter("ignore", RuntimeWarning)
+            return make()
+    except RuntimeError as error:         # rclpy's RCLError is a RuntimeError
+        if not security_asked():
+            raise
+        raise StartupError(f"cannot create the node with ROS_SECURITY_ENABLE=true: "
+                           f"{NO_SECURITY}") from error
 
 
 def fail(program, message, code=2):
@@ -157,7 +185,7 @@ def run_node(factory: Callable[[], Any], program: str, args=None,
     try:
         if _start(args, usage):
             return 0
-        node = factory()
+        node = create_node(factory)
         executor = make_executor(kind=executor_kind)
         executor.add_node(node)
         spin_until_stopped(executor, stop, context=node.context)
@@ -192,7 +220,7 @@ def run_job(job, program, node_name, args=None):
     previous = {s: signal.signal(s, _raise_interrupted) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         _start(args)
-        node = rclpy.create_node(node_name)
+        node = create_node(lambda: rclpy.create_node(node_name))
         executor = make_executor()
         executor.add_node(node)
         return job(node, executor)
