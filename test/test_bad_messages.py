@@ -398,3 +398,21 @@ def test_the_agent_counts_malformed_answers(ros_node):
     source.augment(np.zeros((3, 1)), np.zeros((3, 1)), np.ones((3, 1)), np.arange(3.0))
     rt.executor.remove_node(fake.node)
     fake.node.destroy_node()
+
+
+def test_the_train_nodes_plants_refuse_and_count_states_that_are_no_cart_pole(ros_node):
+    """Bytes that reached a RemotePlants' inbox: every truncation of a state, garbage, a
+    stamp off the tick grid; each refused and counted, the good state after them taken."""
+    from cartpole_sim.plant_client import RemotePlants
+    rt = ros_node("train", namespace="/")
+    plants = RemotePlants(rt.node, rt.executor, ["/nobody"])
+    good = serialize_message(contract.make_joint_state(7, (0.1, 0.2, 0.3, 0.4), 1.0))
+    off_grid = contract.make_joint_state(8, (0.0,) * 4, 0.0)
+    off_grid.header.stamp.nanosec += 1000            # 1 µs off plant time
+    bad = truncations(good) + garbage(20) + [serialize_message(off_grid)]
+    plants._inbox[0].extend(bad + [good])
+    assert plants._collect(0, 1)
+    assert plants._pending[0] == [(0.1, 0.2, 0.3, 0.4)]
+    counts = plants._refusals[0].counts
+    assert sum(counts.values()) == len(bad) and counts[MALFORMED_CDR] >= len(truncations(good))
+    plants.destroy()
