@@ -171,8 +171,7 @@ class RunDir:
         _atomic_write(self.checkpoint_file, lambda h: torch.save(state, h))
 
     def load_checkpoint(self, like=None):
-        """The latest checkpoint, checked (:func:`load_checkpoint_file`), or None for a
-        new run."""
+        """The latest checkpoint, checked (:func:`load_checkpoint_file`); None if none."""
         if not os.path.exists(self.checkpoint_file):
             return None
         return load_checkpoint_file(self.checkpoint_file, like)
@@ -261,8 +260,7 @@ def _shown(value, limit=40):
 
 
 def _is(value, kind):
-    """Whether ``value`` is of ``kind`` as a file means it: whole numbers are not
-    bools, numbers are finite."""
+    """Whether ``value`` is of ``kind`` as files mean it: no bools, finite numbers."""
     if kind is int:
         return isinstance(value, int) and not isinstance(value, bool)
     if kind is float:
@@ -301,8 +299,7 @@ def _metrics_row_problem(row):
 
 
 def _difference(where, theirs, ours):
-    """(where, theirs, ours) of the first difference of two values (into mappings), or
-    None when they are equal."""
+    """(where, theirs, ours) of two values' first difference (into mappings), or None."""
     if theirs == ours:
         return None
     if isinstance(theirs, dict) and isinstance(ours, dict):
@@ -350,8 +347,7 @@ def load_checkpoint_file(path, like=None):
 
 
 def _torch_load(path):
-    """(content, None) or (None, why torch cannot read it: never its advice to load
-    unsafely)."""
+    """(content, None) or (None, why torch cannot read it, never its unsafe advice)."""
     try:
         return torch.load(path, weights_only=True), None
     except pickle.UnpicklingError:          # weights_only refused what the pickle holds
