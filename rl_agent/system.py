@@ -21,8 +21,8 @@ import sys
 
 from cartpole_sim import physics
 from cartpole_sim.ros_common.domains import isolate as isolate_domain
-from cartpole_sim.ros_common.launch import (ProcessGroup, UsageError, parse_launch_parameters,
-                                            ros2_command)
+from cartpole_sim.ros_common.launch import (ProcessGroup, UsageError, exit_description,
+                                            parse_launch_parameters, ros2_command)
 from cartpole_sim.ros_common.params import (PARTICIPANTS_MAX, ParameterError, ParamSpec,
                                             check_texts, launcher_usage)
 from rl_agent.metrics import default_run_dir
@@ -109,7 +109,11 @@ def main(argv=None):
             return 1
     check = subprocess.run(processes["train"] + ["-p", "check:=true"], env=env,
                            stdout=subprocess.DEVNULL)
-    if check.returncode != 0:
+    if check.returncode < 0:              # a signal ended it: not a verdict on the parameters
+        print(f"system: stopped: the train node's parameter check "
+              f"{exit_description(check.returncode)} (exit status 1)", file=sys.stderr)
+        return 1
+    if check.returncode != 0:             # it said what is wrong
         return check.returncode
     with ProcessGroup(env) as group:
         for name, process_argv in processes.items():
