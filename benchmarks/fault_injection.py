@@ -38,7 +38,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
-from common import command_line, print_table, write_results
+from common import SystemRun, command_line, print_table, write_results
 
 from cartpole_sim.ros_common.launch import ros2_command
 
@@ -60,12 +60,6 @@ def survives(kind, signame):
     """Whether the run should go on: a sim that dies or stops is started again, a
     supervisor that is stopped is continued."""
     return kind == "sim" or (kind == "system" and signame == "STOP")
-
-
-def system_command(out):
-    params = {**SYSTEM_PARAMETERS, "out": out}
-    return ros2_command("rl_agent", "system", "--ros-args",
-                        *[a for k, v in params.items() for a in ("-p", f"{k}:={v}")])
 
 
 def children_of():
@@ -108,15 +102,12 @@ def alive(pid):
         return False
 
 
-class Run:
-    """One ``system`` process with its output in files; watches its process tree."""
+class Run(SystemRun):
+    """The system as users run it (its own ROS domain: ``isolate:=true``) on ``out``, its
+    output in ``log``, every process of its tree remembered."""
 
     def __init__(self, out, log):
-        self.log = Path(log)
-        with open(self.log, "wb") as handle:
-            self.process = subprocess.Popen(system_command(out), stdout=handle,
-                                            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                            start_new_session=True)
+        super().__init__(0, log, isolate="true", out=out, **SYSTEM_PARAMETERS)
         self.seen = set()                    # every descendant ever seen
         self._watching = True
         self._watcher = threading.Thread(target=self._watch, daemon=True)
@@ -128,7 +119,22 @@ class Run:
             time.sleep(0.2)
 
     def output(self):
-        return self.log.read_text(errors="replace")
+        return "\n".join(self.matching(""))
+
+    def reached(self, pattern, timeout):
+        """Whether a line matches ``pattern`` within ``timeout`` s (False if it ends first)."""
+        try:
+            self.wait_for(pattern, timeout)
+            return True
+        except RuntimeError:
+            return False
+
+    def ended(self, timeout):
+        """The exit code, or None when still running after ``timeout`` s."""
+        try:
+            return self.wait(timeout)
+        except RuntimeError:
+            return None
 
     def find(self, kind, rng, timeout=30.0):
         """The pid of a process of ``kind`` (a random one of several), or None."""
@@ -141,22 +147,6 @@ class Run:
                 return rng.choice(sorted(pids))
             time.sleep(0.1)
         return None
-
-    def wait_for(self, pattern, timeout):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if re.search(pattern, self.output(), re.M):
-                return True
-            if self.process.poll() is not None:
-                return False
-            time.sleep(0.05)
-        return False
-
-    def wait(self, timeout):
-        try:
-            return self.process.wait(timeout)
-        except subprocess.TimeoutExpired:
-            return None
 
     def left_over(self):
         """Processes of the run still alive LINGER_SEC after it ended."""
@@ -235,7 +225,7 @@ def trial(kind, signame, workdir, stop_limit, rng):
             epoch = rng.randint(1, EPOCHS - 1)
             delay = rng.uniform(0.0, 1.0)
             record["moment"] = f"epoch {epoch} + {delay:.1f} s"
-            if not first.wait_for(rf"^epoch {epoch}/", START_TIMEOUT):
+            if not first.reached(rf"^epoch {epoch}/", START_TIMEOUT):
                 record["problems"].append(f"never reached epoch {epoch}: {first.output()[-300:]}")
                 return record
             time.sleep(delay)
@@ -249,7 +239,7 @@ def trial(kind, signame, workdir, stop_limit, rng):
         if signame == "STOP" and kind == "system":
             time.sleep(rng.uniform(1.0, 4.0))
             os.kill(target, signal.SIGCONT)
-        code = first.wait(RUN_TIMEOUT)
+        code = first.ended(RUN_TIMEOUT)
         if code is None:
             record["problems"].append("the system did not end")
             first.kill_everything()
@@ -298,7 +288,7 @@ def trial(kind, signame, workdir, stop_limit, rng):
 def resume(out, workdir, record):
     """The same command again: it must resume the run and finish it."""
     second = Run(out, os.path.join(workdir, "resume.log"))
-    resumed = second.wait(RUN_TIMEOUT)
+    resumed = second.ended(RUN_TIMEOUT)
     if resumed is None:
         second.kill_everything()
     record["resume_status"] = resumed

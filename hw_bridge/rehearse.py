@@ -67,9 +67,10 @@ def checkpoint_task(checkpoint):
     try:
         with open(os.path.join(directory, "run.json"), encoding="utf-8") as handle:
             description = json.load(handle)
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):     # unreadable, not JSON, too deep
         return ""
-    return description.get("task", "") if isinstance(description, dict) else ""
+    task = description.get("task", "") if isinstance(description, dict) else ""
+    return task if isinstance(task, str) else ""
 
 
 def plan(values, port):

@@ -86,7 +86,7 @@ class Trainer:
 
     def resume(self):
         """Load the run directory's checkpoint, if any; returns the epoch to start at."""
-        state = self.run_dir.load_checkpoint()
+        state = self.run_dir.load_checkpoint(like=self.agent.state_dict())
         if state is None:
             self._repair_metrics(0, None)      # rows a killed first epoch may have left
             return 0

@@ -275,9 +275,6 @@ def test_damaged_run_files_are_read_or_refused_in_one_line(pristine, tmp_path):
                               "metrics.jsonl": ["blank lines"]}  # keys nobody reads
 
 
-@pytest.mark.xfail(strict=True, raises=TypeError, reason=(
-    "Trainer.resume gives the agent the state before checking it against the agent; it "
-    "needs self.run_dir.load_checkpoint(like=self.agent.state_dict()) (rl_agent/trainer.py)"))
 @pytest.mark.parametrize("edit", TRAINER_GAPS)
 def test_resume_refuses_an_agent_state_of_another_structure(pristine, tmp_path, edit):
     path, description = pristine
