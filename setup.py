@@ -65,11 +65,22 @@ def _write_executable(package, name, target):
         handle.write(
             "#!/usr/bin/env python3\n"
             f'"""ros2 run {package} {name}"""\n'
+            "import signal\n"
             "import sys\n\n"
             "from cartpole_sim.ros_common.environment import prepare_environment\n\n"
             'if __name__ == "__main__":\n'
+            "    # SIGINT/SIGTERM while the program loads (rclpy, torch) are remembered, not\n"
+            "    # raised inside an import: it then exits 130/143 with one line\n"
+            "    early = []\n"
+            "    previous = {s: signal.signal(s, lambda n, _f: early.append(n))\n"
+            "                for s in (signal.SIGINT, signal.SIGTERM)}\n"
             "    prepare_environment()\n"
             f"    from {module} import {function}\n"
+            "    for s, handler in previous.items():\n"
+            "        signal.signal(s, handler)\n"
+            "    if early:\n"
+            f'        print("{name}: interrupted while starting", file=sys.stderr)\n'
+            "        sys.exit(128 + early[0])\n"
             f"    sys.exit({function}())\n"
         )
     os.chmod(path, os.stat(path).st_mode | stat.S_IXUSR | stat.S_IXGRP | stat.S_IXOTH)

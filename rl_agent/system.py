@@ -16,15 +16,17 @@ Before anything starts, the train node checks its parameters (``-p check:=true``
 one stops the command with the train node's one-line message, nothing written.
 """
 import os
+import signal
 import subprocess
 import sys
 
 from cartpole_sim import physics
 from cartpole_sim.ros_common.domains import isolate as isolate_domain
-from cartpole_sim.ros_common.launch import (ProcessGroup, UsageError, exit_description,
-                                            parse_launch_parameters, ros2_command)
+from cartpole_sim.ros_common.launch import (ProcessGroup, UsageError, parse_launch_parameters,
+                                            ros2_command)
 from cartpole_sim.ros_common.params import (PARTICIPANTS_MAX, ParameterError, ParamSpec,
                                             check_texts, launcher_usage)
+from cartpole_sim.ros_common.process import Interrupted, raise_interrupted
 from rl_agent.metrics import default_run_dir
 from rl_agent.recording.topics import recorder_command
 
@@ -99,32 +101,51 @@ def main(argv=None):
     except UsageError as error:
         print(f"system: error: {error} (see --help)", file=sys.stderr)
         return 2
+    previous = {s: signal.signal(s, raise_interrupted) for s in (signal.SIGINT, signal.SIGTERM)}
     env = dict(os.environ)
     held = None                                         # the domain's lock, to the end
-    if isolate:
-        try:
-            held = isolate_domain(env, "system")
-        except RuntimeError as error:
-            print(f"system: error: {error}; use -p isolate:=false", file=sys.stderr)
-            return 1
-    check = subprocess.run(processes["train"] + ["-p", "check:=true"], env=env,
-                           stdout=subprocess.DEVNULL)
-    if check.returncode < 0:              # a signal ended it: not a verdict on the parameters
-        print(f"system: stopped: the train node's parameter check "
-              f"{exit_description(check.returncode)} (exit status 1)", file=sys.stderr)
-        return 1
-    if check.returncode != 0:             # it said what is wrong
-        return check.returncode
+    try:
+        if isolate:
+            try:
+                held = isolate_domain(env, "system")
+            except RuntimeError as error:
+                print(f"system: error: {error}; use -p isolate:=false", file=sys.stderr)
+                return 1
+        code, line = supervise(processes, env)
+    except Interrupted as interrupted:    # between the group's waits: its exit stopped all
+        code = 128 + interrupted.signum
+        line = (f"system: stopped: interrupted by {signal.Signals(interrupted.signum).name} "
+                f"(exit status {code})")
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+        if held is not None:
+            held.close()
+    if line:
+        print(line, file=sys.stderr if code else sys.stdout, flush=True)
+    return code
+
+
+CHECK = "the train node's parameter check"
+
+
+def supervise(processes, env):
+    """(exit status, the line that says how it ended): the train node checks every
+    parameter first (``-p check:=true``; a bad one is its own one line, no more), then
+    every process runs under one :class:`ProcessGroup` until the train node ends."""
+    with ProcessGroup(env) as checking:
+        checking.start(CHECK, processes["train"] + ["-p", "check:=true"],
+                       stdout=subprocess.DEVNULL)
+        code = checking.wait(CHECK)
+    if code != 0:
+        said_why = code in (1, 2) and checking.processes[CHECK].returncode == code
+        return code, None if said_why else stop_line(checking, code, processes)
     with ProcessGroup(env) as group:
         for name, process_argv in processes.items():
             group.start(name, process_argv,
                         restarts=SIM_RESTARTS if name.startswith("sim_") else 0)
         code = group.wait("train")
-    if held is not None:
-        held.close()
-    print(stop_line(group, code, processes), file=sys.stderr if code else sys.stdout,
-          flush=True)
-    return code
+    return code, stop_line(group, code, processes)
 
 
 def stop_line(group, code, processes):

@@ -208,7 +208,7 @@ class Interrupted(BaseException):
         self.signum = signum
 
 
-def _raise_interrupted(signum, _frame):
+def raise_interrupted(signum, _frame):
     raise Interrupted(signum)
 
 
@@ -217,7 +217,7 @@ def run_job(job, program, node_name, args=None):
     import rclpy
     args = list(sys.argv if args is None else args)
     node = executor = None
-    previous = {s: signal.signal(s, _raise_interrupted) for s in (signal.SIGINT, signal.SIGTERM)}
+    previous = {s: signal.signal(s, raise_interrupted) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         _start(args)
         node = create_node(lambda: rclpy.create_node(node_name))

@@ -20,7 +20,10 @@ from rl_agent.recording.format import (MESSAGE_ENCODING, PROFILE, ROS_DISTRO,
 LIBRARY = "quanser_im rl_agent.recording"
 COMPRESSIONS = {"none": CompressionType.NONE, "zstd": CompressionType.ZSTD}
 CHUNK_SIZE = 1024 * 1024              # bytes; a chunk is also finished at every flush
-FLUSH_PERIOD_SEC = 0.5                # a chunk is on disk at most this long after its first write
+# A chunk is on disk at most this long after its first write. Each chunk costs the writer
+# about 0.7 kB of index kept for the summary until close: at 0.5 s a recorder grew 8.9 %
+# in an hour (benchmarks/long_run.py); 2 s keeps that near 2 %.
+FLUSH_PERIOD_SEC = 2.0
 
 
 class BagWriter:
