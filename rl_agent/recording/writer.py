@@ -21,8 +21,9 @@ LIBRARY = "quanser_im rl_agent.recording"
 COMPRESSIONS = {"none": CompressionType.NONE, "zstd": CompressionType.ZSTD}
 CHUNK_SIZE = 1024 * 1024              # bytes; a chunk is also finished at every flush
 # A chunk is on disk at most this long after its first write. Each chunk costs the writer
-# about 0.7 kB of index kept for the summary until close: at 0.5 s a recorder grew 8.9 %
-# in an hour (benchmarks/long_run.py); 2 s keeps that near 2 %.
+# about 0.9 kB of index (7 topics) kept for the summary until close: at 0.5 s a recorder
+# grew 8.9 % in an hour (benchmarks/long_run.py), 6.2 MB; at 2 s, 1.6 MB
+# (benchmarks/bag_index_memory.py).
 FLUSH_PERIOD_SEC = 2.0
 
 
