@@ -185,7 +185,7 @@ class RemotePlants:
             silent = self._start_episodes(indices)
             if not silent:
                 break
-            self._lose(silent, "a reset")
+            self._lose(silent, "a reset (or a new process answered it)")
         else:
             raise PlantTimeoutError(f"{self._names(silent)}: no answer to {RESET_ATTEMPTS} "
                                     f"resets, each within {self.timeout:g} s")
@@ -198,17 +198,20 @@ class RemotePlants:
 
     def _start_episodes(self, indices):
         """Reset plants ``indices`` and take each one's first state; returns the plants
-        that did not answer within the timeout."""
+        that did not answer within the timeout, and those whose plant time went back: a
+        new process (a restarted sim) that has not been configured yet."""
         for i in indices:
             self._pending[i].clear()
         responses, silent = self._reset_responses(indices)
-        for i, response in responses.items():
-            self._last_tick[i] = contract.reset_tick(response.message) - 1
+        restarted = [i for i, response in responses.items()
+                     if contract.reset_tick(response.message) <= self._last_tick[i]]
+        started = [i for i in responses if i not in restarted]
+        for i in started:
+            self._last_tick[i] = contract.reset_tick(responses[i].message) - 1
         self._driving[indices] = True
-        started = list(responses)
         spin_while_waiting(self.executor, lambda: all(self._collect(i, 1) for i in started),
                            self.timeout)
-        return silent + [i for i in started if not self._pending[i]]
+        return silent + restarted + [i for i in started if not self._pending[i]]
 
     def _recover(self, indices):
         """Plants ``indices`` were lost: wait up to ``timeout`` for each to answer its
@@ -222,6 +225,8 @@ class RemotePlants:
         self._configure(indices)
         self._settle_sharing(indices)
         self._lost[list(indices)] = False
+        for i in indices:
+            self._last_tick[i] = -1          # a new process counts its plant time afresh
         self.node.get_logger().info(f"{self._names(indices)} back; going on")
 
     def _names(self, indices):
