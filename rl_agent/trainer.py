@@ -13,7 +13,7 @@ from cartpole_sim.tasks import VecTaskEnv
 from rl_agent.finite import NonFiniteError, require_finite_state, require_finite_statistics
 from rl_agent.intrinsic import IntrinsicSource
 from rl_agent.metrics import epoch_row
-from rl_agent.run_dir import RunDirError
+from rl_agent.run_dir import RunDirError, checkpoint_problem
 
 
 @dataclass
@@ -86,10 +86,15 @@ class Trainer:
 
     def resume(self):
         """Load the run directory's checkpoint, if any; returns the epoch to start at."""
-        state = self.run_dir.load_checkpoint(like=self.agent.state_dict())
+        state = self.run_dir.load_checkpoint()
         if state is None:
             self._repair_metrics(0, None)      # rows a killed first epoch may have left
             return 0
+        misfit = checkpoint_problem(state, like=self.agent.state_dict())
+        if misfit is not None:                 # another version's or config's networks
+            raise RunDirError(f"{self.run_dir.checkpoint_file}: the checkpoint does not fit "
+                              f"this run's networks ({misfit}); delete the run directory to "
+                              "start over")
         try:
             self.agent.load_state_dict(state["agent"])
         except (KeyError, ValueError, RuntimeError) as error:   # another version's networks

@@ -64,7 +64,7 @@ def test_a_trained_policy_holds_the_pole_and_train_runs_through_the_bridge(ros_l
         "algo": "ppo", "task": "CartpoleStabShort-v0", "epochs": 3, "seed": 1,
         "plants": "[/cartpole_0]", "out": out, "episodes_per_update": 2,
         "train_v_iters": 5, "timeout": 3.0})
-    train.wait_for_output(r"^epoch 1/3", timeout=REHEARSE_TIMEOUT)
+    train.wait_for_output(r"epoch 1/3 ", timeout=REHEARSE_TIMEOUT)
     device.stop(signal.SIGKILL)
     bridge.wait_for_output(r"link fault")
     device = ros_launch("hw_bridge", "fake_device", "--port", port, "--hold-upright",

@@ -388,5 +388,8 @@ def test_resuming_a_checkpoint_of_other_networks_is_a_clear_error(tmp_path):
     Trainer(old, env, run_dir, 1, progress=lambda line: None).run()
     new = ALGORITHM_CLASSES["dqn"](small_config("dqn", hidden_shape=[16]), 5, 1)
     with pytest.raises(RunDirError, match=r"checkpoint\.pt: the checkpoint does not fit "
-                                          r"this run's networks \(size mismatch"):
+                                          r"this run's networks \(agent\.q\.0\.weight is a "
+                                          r"torch\.float32 tensor of shape \(8, 5\); this "
+                                          r"run's networks expect torch\.float32 of shape "
+                                          r"\(16, 5\)\)"):
         Trainer(new, env, run_dir, 2, progress=lambda line: None).run()
