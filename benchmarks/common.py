@@ -183,7 +183,17 @@ def stop_on_sigterm():
     signal.signal(signal.SIGTERM, interrupt)
 
 
-class SimProcesses:
+class StoppedOnExit:
+    """A context manager whose exit calls ``self.stop()``."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+class SimProcesses(StoppedOnExit):
     """``count`` sims (``ros2 run cartpole_sim sim``, namespaces :func:`plant_names`) on
     ``domain``, each in its own session with its output in a log file. A context manager:
     leaving it stops every sim (SIGINT, then SIGTERM, then SIGKILL)."""
@@ -210,12 +220,6 @@ class SimProcesses:
                                        + log.read_text(errors="replace")[-2000:])
                 time.sleep(0.05)
         return self
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.stop()
 
     def stop(self):
         """SIGINT, then SIGTERM, then SIGKILL."""
@@ -261,7 +265,7 @@ def bridge_plant(domain, folder, namespace, device_argv=None):
         yield namespace
 
 
-class SystemRun:
+class SystemRun(StoppedOnExit):
     """``ros2 run rl_agent system`` with ``parameters`` (``-p name:=value``) on ``domain``
     (``isolate:=false``: the benchmark's own domain), its output and its children's into
     ``log``, the arrival time of every line kept for :meth:`wait_for`. A context manager:
@@ -322,12 +326,6 @@ class SystemRun:
             return self.process.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
             raise RuntimeError(f"system still running after {timeout:g} s") from None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.stop()
 
     def stop(self):
         """Stop the system (and so its children) if it runs; its exit code."""
