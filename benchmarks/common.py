@@ -183,6 +183,25 @@ def stop_on_sigterm():
     signal.signal(signal.SIGTERM, interrupt)
 
 
+def descendants(pid):
+    """The pids of every process below ``pid`` now (children, theirs …), from /proc."""
+    children = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat", encoding="ascii", errors="replace") as handle:
+                    parent = int(handle.read().rpartition(")")[2].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+            children.setdefault(parent, []).append(int(entry))
+    found, pending = [], [pid]
+    while pending:
+        below = children.get(pending.pop(), [])
+        found += below
+        pending += below
+    return found
+
+
 class StoppedOnExit:
     """A context manager whose exit calls ``self.stop()``."""
 

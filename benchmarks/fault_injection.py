@@ -38,9 +38,9 @@ import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
-from common import SystemRun, command_line, print_table, write_results
+from common import SystemRun, command_line, descendants, print_table, write_results
 
-from cartpole_sim.ros_common.launch import ros2_command
+from cartpole_sim.ros_common.launch import process_state, ros2_command
 
 # The executable each kind runs (``ros2 run`` execs it: the child's own command line).
 KINDS = {"sim": "lib/cartpole_sim/sim", "intrinsic_reward": "lib/intrinsic_reward/node",
@@ -62,29 +62,6 @@ def survives(kind, signame):
     return kind == "sim" or (kind == "system" and signame == "STOP")
 
 
-def children_of():
-    """{ppid: [pid, …]} of every process now."""
-    tree = {}
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                with open(f"/proc/{entry}/stat", encoding="ascii", errors="replace") as h:
-                    ppid = int(h.read().rpartition(")")[2].split()[1])
-            except (OSError, ValueError, IndexError):
-                continue
-            tree.setdefault(ppid, []).append(int(entry))
-    return tree
-
-
-def descendants(pid):
-    tree, found, todo = children_of(), [], [pid]
-    while todo:
-        for child in tree.get(todo.pop(), []):
-            found.append(child)
-            todo.append(child)
-    return found
-
-
 def command_of(pid):
     try:
         with open(f"/proc/{pid}/cmdline", "rb") as handle:
@@ -95,11 +72,7 @@ def command_of(pid):
 
 def alive(pid):
     """Running and not a zombie."""
-    try:
-        with open(f"/proc/{pid}/stat", encoding="ascii", errors="replace") as handle:
-            return handle.read().rpartition(")")[2].split()[0] != "Z"
-    except (OSError, IndexError):
-        return False
+    return process_state(pid) not in (None, "Z")
 
 
 class Run(SystemRun):

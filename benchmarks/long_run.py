@@ -35,21 +35,6 @@ START_TIMEOUT = 180.0              # s to the first epoch; generous, the machine
 ROLE = re.compile(r"/lib/(?:[\w]+)/(\w+)$")
 
 
-def children_of():
-    """{pid: [child pids]} of every process now."""
-    children = {}
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry}/stat", encoding="utf-8") as handle:
-                parent = int(handle.read().rsplit(")", 1)[1].split()[1])
-        except (OSError, IndexError, ValueError):
-            continue
-        children.setdefault(parent, []).append(int(entry))
-    return children
-
-
 def role(pid):
     """What the process is: ``system``, ``train``, ``record``, ``sim /cartpole_0`` … from
     its command line; None for a passing ``train -p check:=true`` and unreadable ones."""
@@ -79,10 +64,8 @@ def process_figures(pid):
 
 def sample_tree(root):
     """{role: figures} of ``root`` and all its descendants."""
-    children, pending, found = children_of(), [root], {}
-    while pending:
-        pid = pending.pop()
-        pending.extend(children.get(pid, []))
+    found = {}
+    for pid in [root, *common.descendants(root)]:
         name, figures = role(pid), process_figures(pid)
         if name is not None and figures is not None:
             found[name] = figures

@@ -78,14 +78,20 @@ OWN_EXIT_CODES = (0, 1, 2)    # done, failed, refused its input: passed on by wa
 STOPPED_LIMIT_SEC = 5.0       # a child stopped this long (SIGSTOP, a debugger) is dead
 
 
-def is_stopped(pid):
-    """Whether process ``pid`` is stopped (state T or t in /proc/<pid>/stat)."""
+def process_state(pid):
+    """The state letter of process ``pid`` (``R``, ``S``, ``T`` stopped, ``Z`` zombie …,
+    /proc/<pid>/stat), or None when it is gone."""
     try:
         with open(f"/proc/{pid}/stat", encoding="ascii", errors="replace") as handle:
             fields = handle.read().rpartition(")")[2].split()
     except OSError:
-        return False
-    return bool(fields) and fields[0] in ("T", "t")
+        return None
+    return fields[0] if fields else None
+
+
+def is_stopped(pid):
+    """Whether process ``pid`` is stopped (SIGSTOP: state T, or t when traced)."""
+    return process_state(pid) in ("T", "t")
 
 
 class ProcessGroup:
