@@ -333,7 +333,8 @@ def test_refusals_at_start_and_a_failed_calibration(ros_launch, ros_node, tmp_pa
     assert refused.wait() == 2
     line, = refused.stderr().strip().splitlines()
     assert line.startswith("bridge: error: configure failed: 127.0.0.1:")
-    assert "sends 10" in line and "it seems to be the 100 Hz build" in line
+    measured = float(re.search(r"sends ([0-9.]+) samples/s", line).group(1))
+    assert 90.0 <= measured <= 110.0 and "it seems to be the 100 Hz build" in line, line
     for name, value, process in bad:
         assert process.wait() == 2, process.output()
         line, = process.stderr().strip().splitlines()
