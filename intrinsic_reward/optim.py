@@ -1,39 +1,53 @@
 """The Adam of every small, frequent update: the off-policy agents' and the intrinsic
 models' (DESIGN §1: cartpole_sim ← intrinsic_reward ← rl_agent, so it lives here)."""
 import torch
-from torch.optim.adam import adam
 
 
 class FusedAdam:
-    """Adam (Kingma & Ba, 2015) on a fixed list of parameters, one fused kernel per step via
-    torch's functional ``torch.optim.adam.adam``: the numbers of ``torch.optim.Adam(fused=
-    True)`` without the optimiser object's per-step bookkeeping, which for these networks
-    costs more than the step itself (docs/benchmarks.md). For updates that are small and
-    frequent: an off-policy update and an intrinsic model's. The state dict has
-    torch.optim.Adam's layout, so either's checkpoint loads into the other."""
+    """Adam (Kingma & Ba, 2015) on a fixed list of parameters in one fused kernel
+    (``torch._fused_adam_``, the kernel of ``torch.optim.Adam(fused=True)``), without the
+    optimiser object's per-step bookkeeping, which for these networks costs more than the
+    step itself: grouping the tensors by device and one step counter per parameter bumped
+    by its own operation (docs/benchmarks.md). Here the counters are views of one tensor,
+    bumped by one ``add_``. For updates that are small and frequent: an off-policy update
+    and an intrinsic model's. The state dict has torch.optim.Adam's layout, so either's
+    checkpoint loads into the other."""
 
     def __init__(self, parameters, lr, betas=(0.9, 0.999), eps=1e-8):
         self.params = list(parameters)
         self.lr, self.betas, self.eps = float(lr), tuple(betas), float(eps)
         self.exp_avgs = [torch.zeros_like(p) for p in self.params]
         self.exp_avg_sqs = [torch.zeros_like(p) for p in self.params]
-        self.steps = [torch.zeros((), dtype=torch.float32) for _ in self.params]
+        self._step_counts = torch.zeros(len(self.params), dtype=torch.float32)
+        self.steps = list(self._step_counts.unbind())     # views: one add_ bumps them all
 
     def zero_grad(self):
         for parameter in self.params:
             parameter.grad = None
 
     @torch.no_grad()
-    def step(self):
-        """One Adam step of every parameter that has a gradient (as torch.optim.Adam)."""
-        live = [i for i, p in enumerate(self.params) if p.grad is not None]
-        if not live:
+    def step(self, grads=None):
+        """One Adam step of every parameter, with ``grads`` (one per parameter, e.g. from
+        ``torch.autograd.grad``) or else the parameters' ``.grad`` (as torch.optim.Adam:
+        a parameter without one is left alone)."""
+        if grads is None:
+            grads = [p.grad for p in self.params]
+        if any(g is None for g in grads):
+            live = [i for i, g in enumerate(grads) if g is not None]
+            for i in live:
+                self.steps[i].add_(1.0)
+            self._fused_step([self.params[i] for i in live], [grads[i] for i in live],
+                             [self.exp_avgs[i] for i in live],
+                             [self.exp_avg_sqs[i] for i in live], [self.steps[i] for i in live])
             return
-        pick = lambda values: [values[i] for i in live]  # noqa: E731
-        adam(pick(self.params), [self.params[i].grad for i in live], pick(self.exp_avgs),
-             pick(self.exp_avg_sqs), [], pick(self.steps), fused=True, amsgrad=False,
-             beta1=self.betas[0], beta2=self.betas[1], lr=self.lr, weight_decay=0.0,
-             eps=self.eps, maximize=False)
+        self._step_counts.add_(1.0)
+        self._fused_step(self.params, grads, self.exp_avgs, self.exp_avg_sqs, self.steps)
+
+    def _fused_step(self, params, grads, exp_avgs, exp_avg_sqs, steps):
+        if params:
+            torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, lr=self.lr,
+                               beta1=self.betas[0], beta2=self.betas[1], weight_decay=0.0,
+                               eps=self.eps, amsgrad=False, maximize=False)
 
     def state_dict(self):
         state = {i: {"step": step.clone(), "exp_avg": m.clone(), "exp_avg_sq": v.clone()}

@@ -139,7 +139,7 @@ def test_ddpg_soft_update_by_hand():
         source.bias.fill_(10.0)
         target.weight.copy_(torch.tensor([[0.0, -2.0]]))
         target.bias.fill_(0.0)
-    soft_update(target, source, tau=0.1)
+    soft_update(list(target.parameters()), list(source.parameters()), tau=0.1)
     np.testing.assert_allclose(target.weight.detach().numpy(), [[0.1, -1.6]], rtol=1e-6)
     np.testing.assert_allclose(target.bias.detach().numpy(), [1.0], rtol=1e-6)
     assert source.weight.tolist() == [[1.0, 2.0]]           # the source is untouched
@@ -393,3 +393,70 @@ def test_resuming_a_checkpoint_of_other_networks_is_a_clear_error(tmp_path):
                                           r"run's networks expect torch\.float32 of shape "
                                           r"\(16, 5\)\)"):
         Trainer(new, env, run_dir, 2, progress=lambda line: None).run()
+
+
+# -- the written-out gradients are the textbook update's (autograd, torch.optim.Adam) --------
+
+def _textbook_dqn_update(q, q_target, optimizer, batch, cfg):
+    with torch.no_grad():
+        y = dqn_target(batch.rewards, q_target(batch.next_obs), batch.terminated, cfg["gamma"])
+    taken = q(batch.obs).gather(1, batch.actions[:, None]).squeeze(1)
+    loss = td_loss(taken, y, cfg["criterion"])
+    optimizer.zero_grad()
+    loss.backward()
+    optimizer.step()
+    return float(loss.detach())
+
+
+def _textbook_ddpg_update(nets, optimizers, batch, cfg):
+    actor, critic, actor_target, critic_target = nets
+    with torch.no_grad():
+        y = ddpg_target(batch.rewards, critic_target(batch.next_obs, actor_target(
+            batch.next_obs)), batch.terminated, cfg["gamma"])
+    critic_loss = ((y - critic(batch.obs, batch.actions)) ** 2).mean()
+    optimizers[1].zero_grad()
+    critic_loss.backward()
+    optimizers[1].step()
+    actor_loss = -critic(batch.obs, actor(batch.obs)).mean()
+    optimizers[0].zero_grad()
+    actor_loss.backward()
+    optimizers[0].step()
+    with torch.no_grad():
+        for target, source in ((critic_target, critic), (actor_target, actor)):
+            for theta_target, theta in zip(target.parameters(), source.parameters()):
+                theta_target.lerp_(theta, cfg["target_network_update_factor"])
+    return float(critic_loss.detach()), float(actor_loss.detach())
+
+
+@pytest.mark.parametrize("algo, criterion", [("dqn", "MSE"), ("dqn", "clipped"),
+                                             ("ddpg", None)])
+def test_updates_equal_the_textbook_autograd_update(algo, criterion):
+    """30 updates of the agent (gradients by MLP.backward, FusedAdam) and of a textbook copy
+    (autograd, torch.optim.Adam) on the same batches: the same losses and networks."""
+    overrides = {"hidden_shape": [32, 32]} | ({"criterion": criterion} if criterion else {})
+    agent = ALGORITHM_CLASSES[algo](small_config(algo, **overrides), 5, seed=3)
+    fill(agent, 500)
+    cfg = agent.config
+    if algo == "dqn":
+        nets = [copy.deepcopy(agent.q), copy.deepcopy(agent.q_target)]
+        optimizers = [torch.optim.Adam(nets[0].parameters(), lr=cfg["l_rate"])]
+    else:
+        nets = [copy.deepcopy(m) for m in (agent.actor, agent.critic, agent.actor_target,
+                                           agent.critic_target)]
+        optimizers = [torch.optim.Adam(nets[0].parameters(), lr=cfg["l_rate_actor"]),
+                      torch.optim.Adam(nets[1].parameters(), lr=cfg["l_rate_critic"])]
+    for _ in range(30):
+        batch = agent.buffer.sample(cfg["batch_size"], agent.generator)
+        statistics = agent.update(batch, batch.rewards)
+        if algo == "dqn":
+            losses = [statistics["loss"]], [_textbook_dqn_update(*nets, optimizers[0], batch,
+                                                                 cfg)]
+        else:
+            losses = ([statistics["critic_loss"], statistics["actor_loss"]],
+                      list(_textbook_ddpg_update(nets, optimizers, batch, cfg)))
+        assert losses[0] == pytest.approx(losses[1], rel=1e-5, abs=1e-6)
+    ours = agent.modules()
+    for name, net in zip(("q", "q_target") if algo == "dqn" else
+                         ("actor", "critic", "actor_target", "critic_target"), nets):
+        for mine, theirs in zip(ours[name].parameters(), net.parameters()):
+            torch.testing.assert_close(mine, theirs, rtol=1e-4, atol=1e-6)

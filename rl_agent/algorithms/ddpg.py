@@ -27,11 +27,11 @@ def ddpg_target(rewards, next_q_target, terminated, gamma):
     return rewards + gamma * (1.0 - terminated) * next_q_target
 
 
-def soft_update(target, source, tau):
-    """θ' ← τ θ + (1 − τ) θ'   (eq. 3.10 for Q', eq. 3.11 for μ')."""
+def soft_update(targets, sources, tau):
+    """θ' ← τ θ + (1 − τ) θ'   (eq. 3.10 for Q', eq. 3.11 for μ'): lists of the target
+    networks' tensors and of their sources', every tensor in one call."""
     with torch.no_grad():
-        for theta_target, theta in zip(target.parameters(), source.parameters()):
-            theta_target.lerp_(theta, tau)
+        torch._foreach_lerp_(targets, sources, tau)
 
 
 class Critic(nn.Module):
@@ -39,10 +39,21 @@ class Critic(nn.Module):
 
     def __init__(self, obs_size, act_size, hidden, activation):
         super().__init__()
+        self.act_size = act_size
         self.net = mlp([obs_size + act_size, *hidden, 1], activation)
 
     def forward(self, obs, actions):
         return self.net(torch.cat([obs, actions], dim=1)).squeeze(1)
+
+    def forward_keeping(self, obs, actions):
+        """Q and what :meth:`backward` needs (``MLP.forward_keeping``)."""
+        q, kept = self.net.forward_keeping(torch.cat([obs, actions], dim=1))
+        return q.squeeze(1), kept
+
+    def backward(self, kept, grad_q, parameters=True, action_grad=False):
+        """∂L/∂θ^Q from ∂L/∂Q (``parameters``) and ∂L/∂a (``action_grad``)."""
+        grads, grad_input = self.net.backward(kept, grad_q[:, None], parameters, action_grad)
+        return grads, grad_input[:, kept[0].shape[1] - self.act_size:] if action_grad else None
 
 
 class DDPG(OffPolicyAgent):
@@ -56,6 +67,9 @@ class DDPG(OffPolicyAgent):
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.actor_optimizer = FusedAdam(self.actor.parameters(), lr=config["l_rate_actor"])
         self.critic_optimizer = FusedAdam(self.critic.parameters(), lr=config["l_rate_critic"])
+        self.targets_and_sources = (
+            [*self.critic_target.parameters(), *self.actor_target.parameters()],
+            [*self.critic.parameters(), *self.actor.parameters()])
         self.noise = OrnsteinUhlenbeck(0, config["ou_theta"], config["ou_sigma"])
         low, high = config["action_space"]
         self.action_centre, self.action_half_range = (high + low) / 2.0, (high - low) / 2.0
@@ -86,26 +100,28 @@ class DDPG(OffPolicyAgent):
             self.noise = OrnsteinUhlenbeck(len(mask), self.noise.theta, self.noise.sigma)
         self.noise.reset(mask)
 
+    @torch.no_grad()
     def update(self, batch, rewards):
+        """Critic, then actor, then both soft updates; gradients by the chain rule written
+        out (``MLP.backward``: at these sizes autograd's graph costs more than the step)."""
         cfg = self.config
-        with torch.no_grad():
-            next_q = self.critic_target(batch.next_obs, self.actor_target(batch.next_obs))
-            y = ddpg_target(rewards, next_q, batch.terminated, cfg["gamma"])
-        q = self.critic(batch.obs, batch.actions)
+        n = len(rewards)
+        next_q = self.critic_target(batch.next_obs, self.actor_target(batch.next_obs))
+        y = ddpg_target(rewards, next_q, batch.terminated, cfg["gamma"])
+        q, kept = self.critic.forward_keeping(batch.obs, batch.actions)
         critic_loss = ((y - q) ** 2).mean()                                   # eq. 3.7
-        self.critic_optimizer.zero_grad()
-        critic_loss.backward()
-        self.critic_optimizer.step()
-        # eq. 3.9: ascend (1/N) Σ ∇_a Q(s, a)|_{a=μ(s)} ∇_θμ μ(s); autograd chains the two
-        actor_loss = -self.critic(batch.obs, self.actor(batch.obs)).mean()
-        self.actor_optimizer.zero_grad()
-        actor_loss.backward()
-        self.actor_optimizer.step()
-        tau = cfg["target_network_update_factor"]
-        soft_update(self.critic_target, self.critic, tau)
-        soft_update(self.actor_target, self.actor, tau)
-        return {"critic_loss": float(critic_loss.detach()),
-                "actor_loss": float(actor_loss.detach()), "q_mean": float(q.detach().mean())}
+        self.critic_optimizer.step(self.critic.backward(kept, (q - y) * (2.0 / n))[0])
+        # eq. 3.9: ∇_θμ J = (1/N) Σ_j ∇_a Q(s_j, a)|_{a=μ(s_j)} ∇_θμ μ(s_j), descending
+        # the actor loss −(1/N) Σ_j Q(s_j, μ(s_j)) with the critic just updated
+        mu, actor_kept = self.actor.forward_keeping(batch.obs)
+        q_mu, critic_kept = self.critic.forward_keeping(batch.obs, mu)
+        actor_loss = -q_mu.mean()
+        _, grad_a = self.critic.backward(critic_kept, torch.full_like(q_mu, -1.0 / n),
+                                         parameters=False, action_grad=True)
+        self.actor_optimizer.step(self.actor.backward(actor_kept, grad_a)[0])
+        soft_update(*self.targets_and_sources, cfg["target_network_update_factor"])
+        return {"critic_loss": float(critic_loss), "actor_loss": float(actor_loss),
+                "q_mean": float(q.mean())}
 
     def modules(self):
         return {"actor": self.actor, "critic": self.critic, "actor_target": self.actor_target,

@@ -24,7 +24,7 @@ def dqn_target(rewards, next_q_target, terminated, gamma, next_q_online=None):
     the online argmax, valued by the target network.
     """
     if next_q_online is None:
-        next_value = next_q_target.max(dim=1).values
+        next_value = next_q_target.amax(dim=1)
     else:
         best = next_q_online.argmax(dim=1, keepdim=True)
         next_value = next_q_target.gather(1, best).squeeze(1)
@@ -38,6 +38,15 @@ def td_loss(q, y, criterion):
     if criterion == "clipped":
         error = error.clamp(-1.0, 1.0)
     return (error ** 2).mean()
+
+
+def td_loss_gradient(q, y, criterion):
+    """∂L/∂Q_j of :func:`td_loss` over a batch of B: −2 (y_j − Q_j) / B, with the error
+    clamped for ``clipped`` (where the clamp bites, the clamped value's slope is 0)."""
+    error = y - q
+    if criterion == "clipped":
+        error = torch.where(error.abs() < 1.0, error, 0.0)
+    return error * (-2.0 / len(q))
 
 
 class DQN(OffPolicyAgent):
@@ -68,18 +77,21 @@ class DQN(OffPolicyAgent):
     def applied_actions(self, stored):
         return self.voltages[stored.numpy()][:, None]
 
+    @torch.no_grad()
     def update(self, batch, rewards):
+        """One Adam step on td_loss(Q(s_j, a_j), y_j); the gradient by the chain rule written
+        out (``MLP.backward``: at these sizes autograd's graph costs more than the step)."""
         cfg = self.config
-        with torch.no_grad():
-            online = self.q(batch.next_obs) if cfg["double_dqn"] else None
-            y = dqn_target(rewards, self.q_target(batch.next_obs), batch.terminated,
-                           cfg["gamma"], online)
-        q = self.q(batch.obs).gather(1, batch.actions[:, None]).squeeze(1)
-        loss = td_loss(q, y, cfg["criterion"])
-        self.optimizer.zero_grad()
-        loss.backward()
-        self.optimizer.step()
-        return {"loss": float(loss.detach()), "q_mean": float(q.detach().mean())}
+        online = self.q(batch.next_obs) if cfg["double_dqn"] else None
+        y = dqn_target(rewards, self.q_target(batch.next_obs), batch.terminated, cfg["gamma"],
+                       online)
+        taken = batch.actions[:, None]
+        q_all, kept = self.q.forward_keeping(batch.obs)
+        q = q_all.gather(1, taken).squeeze(1)
+        grad_q_all = torch.zeros_like(q_all).scatter_(
+            1, taken, td_loss_gradient(q, y, cfg["criterion"])[:, None])
+        self.optimizer.step(self.q.backward(kept, grad_q_all)[0])
+        return {"loss": float(td_loss(q, y, cfg["criterion"])), "q_mean": float(q.mean())}
 
     def after_step(self):
         """θ⁻ ← θ every ``steps_between_frozen_network_updates`` agent steps."""
