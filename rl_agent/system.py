@@ -39,7 +39,7 @@ OWN_PARAMETERS = (
     ParamSpec("isolate", True, bool,
               description="a ROS domain of its own (false: the caller's ROS_DOMAIN_ID)"),
 )
-DEFAULT_TRAIN = {"algo": "trpo", "task": "CartpoleStabShort-v0", "epochs": "20"}
+DEFAULT_TRAIN = {"algo": "trpo", "task": "CartpoleStabShort-v0", "epochs": "300", "stop_at": "0.99"}
 SIM_RESTARTS = 3           # a sim that ends is started again this often (the train waits)
 USAGE = launcher_usage("ros2 run rl_agent system", OWN_PARAMETERS,
                        "-p <train parameter>:=VALUE ...")

@@ -19,9 +19,9 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from cartpole_sim import physics, tasks
 from cartpole_sim.plant_client import TRANSPORTS, check_transport, make_task_env
 from cartpole_sim.plant_names import PLANTS, checked_plants
-from cartpole_sim.ros_common.params import (SEED_MAX, THREADS_MAX, TIMEOUT_MAX, ParameterError,
-                                            ParamSpec, StartupError, declare_parameters,
-                                            parameter_overrides)
+from cartpole_sim.ros_common.params import (EPISODES_MAX, SEED_MAX, THREADS_MAX, TIMEOUT_MAX,
+                                            ParameterError, ParamSpec, StartupError,
+                                            declare_parameters, parameter_overrides)
 from cartpole_sim.ros_common.process import JobError, run_job
 from rl_agent import config as configs
 from rl_agent.algorithms.registry import ALGORITHM_CLASSES, ON_POLICY
@@ -29,7 +29,7 @@ from rl_agent.finite import NonFiniteError
 from rl_agent.intrinsic import INTRINSIC_CHOICES, LocalIntrinsic
 from rl_agent.metrics import EPOCH_FIELDS, default_run_dir
 from rl_agent.run_dir import RunDir, RunDirError
-from rl_agent.trainer import Trainer
+from rl_agent.trainer import Trainer, format_duration
 
 EPOCHS_MAX = 100_000      # the thesis trains a few thousand at most; more is a typo
 
@@ -59,6 +59,15 @@ PARAMETERS = (
     ParamSpec("intrinsic_value", "combined", str, choices=("combined", "separate"),
               description="TRPO/PPO: one value function on R_aug, or one each for R_ex "
                           "and R_im with advantages combined (thesis §3.3.3)"),
+    ParamSpec("stop_at", 0.0, float, minimum=0.0, maximum=1.0,
+              description="stop once the deterministic policy's mean return over "
+                          "evaluation_episodes reaches this fraction of the maximum "
+                          "(0 = never)"),
+    ParamSpec("evaluate_from", 0.5, float, minimum=0.0, maximum=1.0,
+              description="with stop_at: evaluate after each epoch whose training return "
+                          "reaches this fraction of the maximum"),
+    ParamSpec("evaluation_episodes", 4, int, minimum=1, maximum=EPISODES_MAX,
+              description="episodes of each stop_at evaluation"),
     ParamSpec("check", False, bool,
               description="check every parameter and the run directory, then exit "
                           "(nothing is written, no plant contacted)"),
@@ -184,11 +193,22 @@ def train(node, executor):
           f"{params['transport']}, {epochs} epochs, run directory {run_dir.path}", flush=True)
     trainer = Trainer(agent, env, run_dir, epochs, progress=lambda line: print(line, flush=True),
                       publish=lambda row: publisher.publish(epoch_message(row)),
-                      timing=env.plant if remote else None)
+                      timing=env.plant if remote else None, stop_at=params["stop_at"],
+                      evaluate_from=params["evaluate_from"],
+                      evaluation_episodes=params["evaluation_episodes"])
     try:
         trainer.run()
     except (RunDirError, NonFiniteError) as error:
         raise JobError(str(error)) from None
+    if trainer.solved is not None:
+        solved = trainer.solved
+        print(f"train: solved {params['task']}: the deterministic policy returns "
+              f"{solved['fraction']:.3f} of the maximum (goal {params['stop_at']}), after epoch "
+              f"{solved['epoch']}, {trainer.total_samples} samples, "
+              f"{format_duration(trainer.wall_time)} of training", flush=True)
+    elif params["stop_at"] > 0.0:
+        print(f"train: not solved: {epochs} epochs ended before the deterministic policy "
+              f"reached {params['stop_at']} of the maximum", flush=True)
     print(f"train: done; checkpoint {run_dir.checkpoint_file}, metrics {run_dir.metrics_file}",
           flush=True)
     return 0

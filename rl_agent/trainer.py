@@ -10,6 +10,7 @@ from typing import Optional, Protocol, runtime_checkable
 import numpy as np
 
 from cartpole_sim.tasks import VecTaskEnv
+from rl_agent.algorithms.rollout import collect_episodes
 from rl_agent.finite import NonFiniteError, require_finite_state, require_finite_statistics
 from rl_agent.intrinsic import IntrinsicSource
 from rl_agent.metrics import epoch_row
@@ -60,6 +61,13 @@ class PlantTiming(Protocol):
     lost_episodes: int      # episodes dropped because their plant stopped answering
 
 
+def evaluate(agent, env, episodes):
+    """Returns of ``episodes`` whole episodes of ``agent.act_deterministic`` on ``env``."""
+    def act(obs):
+        return agent.act_deterministic(obs), np.zeros(len(obs))
+    return collect_episodes(env, act, episodes).episode_returns
+
+
 def format_duration(seconds):
     seconds = int(round(seconds))
     if seconds >= 3600:
@@ -74,9 +82,13 @@ class Trainer:
     ``timing`` is what the env's remote plants count (None: in-process plants, no misses)."""
 
     def __init__(self, agent: Agent, env: VecTaskEnv, run_dir, epochs, progress=print,
-                 publish=None, timing: Optional[PlantTiming] = None):
+                 publish=None, timing: Optional[PlantTiming] = None, stop_at=0.0,
+                 evaluate_from=0.5, evaluation_episodes=4):
         self.agent, self.env, self.run_dir = agent, env, run_dir
         self.epochs = int(epochs)
+        self.stop_at, self.evaluate_from = float(stop_at), float(evaluate_from)
+        self.evaluation_episodes = int(evaluation_episodes)
+        self.solved = None      # {"epoch", "fraction", "returns"} once an evaluation passed
         self.progress = progress
         self.publish = publish or (lambda row: None)
         self.timing = timing
@@ -104,6 +116,7 @@ class Trainer:
                               "start over") from None
         self.epoch, self.total_samples = int(state["epoch"]), int(state["total_samples"])
         self.wall_time = float(state["wall_time"])
+        self.solved = state.get("solved")
         if state.get("env_random_state") is not None:
             self.env.set_random_state(state["env_random_state"])
         self._repair_metrics(self.epoch, state.get("row"))
@@ -130,7 +143,7 @@ class Trainer:
         self.run_dir.save_checkpoint({
             "agent": state, "epoch": self.epoch,
             "total_samples": self.total_samples, "wall_time": self.wall_time,
-            "env_random_state": self.env.random_state(), "row": row})
+            "env_random_state": self.env.random_state(), "row": row, "solved": self.solved})
 
     def run(self):
         """Train to ``epochs``; returns the metrics rows of this session."""
@@ -139,6 +152,10 @@ class Trainer:
         session_start, session_epochs = time.monotonic(), 0
         wall_at_start = self.wall_time
         spec = self.env.spec
+        if self._is_solved():
+            self.progress(f"solved at epoch {self.solved['epoch']} already (evaluated "
+                          f"{self.solved['fraction']:.3f} of max, stop_at {self.stop_at})")
+            return rows
         while self.epoch < self.epochs:
             committed = self.epoch
             counts_before = self._timing_counts()
@@ -182,7 +199,29 @@ class Trainer:
                           + (f"  deadline misses {misses}" if misses else "")
                           + (f"  state gaps {gaps}" if gaps else "")
                           + (f"  lost episodes {lost}" if lost else ""))
+            if self.stop_at > 0.0 and row["return_fraction"] >= self.evaluate_from \
+                    and self._evaluate(row):
+                break
         return rows
+
+    def _is_solved(self):
+        return self.solved is not None and 0.0 < self.stop_at <= self.solved["fraction"]
+
+    def _evaluate(self, row):
+        """The deterministic policy on ``evaluation_episodes`` episodes; True (and the
+        checkpoint says so) when their mean return reaches ``stop_at`` of the maximum."""
+        start = time.monotonic()
+        returns = evaluate(self.agent, self.env, self.evaluation_episodes)
+        fraction = float(self.env.spec.fraction_of_max(returns.mean()))
+        self.progress(f"evaluation after epoch {self.epoch}: {len(returns)} deterministic "
+                      f"episodes, mean return {returns.mean():.1f} ({fraction:.3f} of max, "
+                      f"goal {self.stop_at}) in {format_duration(time.monotonic() - start)}")
+        if fraction < self.stop_at:
+            return False
+        self.solved = {"epoch": self.epoch, "fraction": fraction,
+                       "returns": [float(r) for r in returns]}
+        self.checkpoint(row)
+        return True
 
     def _timing_counts(self):
         """(deadline misses, state gaps, lost episodes) so far."""

@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from rl_agent.analysis import report
+from rl_agent.analysis import experiment, report
 from rl_agent.metrics import EPOCH_FIELDS
 from rl_agent.run_dir import RunDir
 
@@ -179,3 +179,17 @@ def test_a_grid_with_a_bad_combination_stops_before_writing_anything(tmp_path):
 def test_a_grid_listing_a_cell_twice_is_refused(tmp_path):
     error = _refused_grid(tmp_path, "seeds: [0, 1]", "seeds: [0, 1, 0]")
     assert error == f"experiment: error: {tmp_path / 'grid.yaml'}: seeds lists 0 more than once"
+
+
+def test_a_budget_in_episodes_gives_each_algorithm_its_epochs(tmp_path):
+    grid = tmp_path / "grid.yaml"
+    grid.write_text("out: g\nalgorithms: [trpo, ppo, dqn]\ntasks: [CartpoleStabShort-v0]\n"
+                    "seeds: [0]\nepisodes: 100\nplants: 3\nconfig: {ppo: {episodes_per_update: 7}}"
+                    "\n", encoding="utf-8")
+    runs = dict(experiment.combinations(experiment.load_grid(str(grid))))
+    assert {name.split("-")[0]: params["epochs"] for name, params in runs.items()} == {
+        "trpo": 10, "ppo": 15, "dqn": 34}        # 100 / 10, ceil(100 / 7), ceil(100 / 3)
+    both = grid.read_text(encoding="utf-8") + "epochs: 5\n"
+    grid.write_text(both, encoding="utf-8")
+    with pytest.raises(experiment.GridError, match="exactly one of 'epochs' and 'episodes'"):
+        experiment.load_grid(str(grid))

@@ -7,13 +7,16 @@ algorithms: [trpo, ppo]
 intrinsic: [none, prediction_error]
 tasks: [CartpoleStabShort-v0]
 seeds: [0, 1]
-epochs: 20
+epochs: 20                     # or episodes: a budget in episodes (see below)
 parallel: 2                    # training processes at once (default 2)
 plants: 2                      # in-process plants per run (transport local)
 train: {intrinsic_scale: 0.5}  # extra train parameters for every run (optional)
 config: {trpo: {delta: 0.02}}  # config overrides per algorithm (optional)
 ```
-Each combination runs ``ros2 run rl_agent train … -p transport:=local``. A run whose
+``episodes`` instead of ``epochs`` gives every run the same budget in episodes: TRPO/PPO
+run ceil(episodes / episodes_per_update) epochs, DQN/DDPG ceil(episodes / plants) (one
+episode per plant per epoch). Each combination runs ``ros2 run rl_agent train …
+-p transport:=local``. A run whose
 metrics already hold ``epochs`` epochs is skipped; any other (never started, killed,
 crashed) is started again and resumes from its checkpoint; a failing run is retried once.
 One status line per change shows the grid's progress; the report goes to ``<out>/report``.
@@ -24,6 +27,7 @@ train node's own checks, in-process; then :func:`check_runs` starts the train no
 on a few runs (``-p check:=true``) for what only it can check.
 """
 import itertools
+import math
 import os
 from concurrent.futures import ThreadPoolExecutor
 import re
@@ -37,14 +41,17 @@ from cartpole_sim.ros_common.launch import ros2_command, start_child
 from cartpole_sim.ros_common.params import ParameterError, StartupError
 from rl_agent import config as configs
 from rl_agent.analysis.report import load_run, write_report
+from rl_agent.algorithms.registry import ON_POLICY
 from rl_agent.intrinsic import INTRINSIC_CHOICES
 from rl_agent.run_dir import RunDir
 from rl_agent.train_node import PARAMETERS, check_combinations, load_config
 
 GRID_KEYS = {"out": str, "algorithms": list, "intrinsic": list, "tasks": list, "seeds": list,
-             "epochs": int, "parallel": int, "plants": int, "train": dict, "config": dict}
+             "epochs": int, "episodes": int, "parallel": int, "plants": int, "train": dict,
+             "config": dict}
 TYPE_WORDS = {str: "a string", list: "a list", int: "an integer", dict: "a mapping"}
-REQUIRED = ("out", "algorithms", "tasks", "seeds", "epochs")
+REQUIRED = ("out", "algorithms", "tasks", "seeds")
+BUDGETS = ("epochs", "episodes")              # exactly one of them
 COUNTS_MAX = {"parallel": 64, "plants": 64}    # processes at once; in-process plants per run
 EPOCH_LINE = re.compile(r"^epoch (\d+)/(\d+)")
 RETRIES = 1
@@ -73,6 +80,10 @@ def load_grid(path):
     missing = [k for k in REQUIRED if k not in grid]
     if missing:
         raise GridError(f"{path}: missing key(s) {', '.join(missing)}")
+    budgets = [k for k in BUDGETS if k in grid]
+    if len(budgets) != 1:
+        raise GridError(f"{path}: give exactly one of 'epochs' and 'episodes' (the budget "
+                        f"of every run; got {' and '.join(budgets) or 'neither'})")
     grid.setdefault("intrinsic", ["none"])
     grid.setdefault("parallel", 2)
     grid.setdefault("plants", 2)
@@ -94,7 +105,7 @@ def load_grid(path):
             SPECS["seed"].check(seed)
         except ParameterError as error:
             raise GridError(f"{path}: seeds: {error}") from None
-    for key, most in {"epochs": None, **COUNTS_MAX}.items():
+    for key, most in {budgets[0]: None, **COUNTS_MAX}.items():
         if grid[key] < 1 or (most is not None and grid[key] > most):
             raise GridError(f"{path}: key '{key}' must be at least 1"
                             + (f" and at most {most}" if most else "") + f" (got {grid[key]})")
@@ -112,7 +123,7 @@ def load_grid(path):
 def cell_parameters(grid, algo, intrinsic, task, seed):
     """The train parameters the grid itself sets for one run (``train`` may not)."""
     name = f"{algo}-{intrinsic}-{task}-seed{seed}"
-    return name, {"algo": algo, "task": task, "seed": seed, "epochs": grid["epochs"],
+    return name, {"algo": algo, "task": task, "seed": seed, "epochs": grid.get("epochs", 0),
                   "intrinsic": intrinsic, "intrinsic_transport": "local",
                   "transport": "local", "plants": [f"/p{i}" for i in range(grid["plants"])],
                   "out": os.path.join(grid["out"], name)}
@@ -124,8 +135,25 @@ def combinations(grid):
     for cell in itertools.product(grid["algorithms"], grid["intrinsic"], grid["tasks"],
                                   grid["seeds"]):
         name, params = cell_parameters(grid, *cell)
-        runs.append((name, {**params, **grid["train"], **grid["config"].get(cell[0], {})}))
+        params = {**params, **grid["train"], **grid["config"].get(cell[0], {})}
+        if "episodes" in grid:
+            params["epochs"] = epochs_for_episodes(grid, params)
+        runs.append((name, params))
     return runs
+
+
+def epochs_for_episodes(grid, params):
+    """The epochs of a run with the grid's budget in episodes: an on-policy epoch is the
+    config's episodes_per_update episodes, an off-policy one an episode per plant."""
+    algo = params["algo"]
+    if algo not in ON_POLICY:
+        return math.ceil(grid["episodes"] / grid["plants"])
+    overrides = {k: v for k, v in params.items() if k in configs.SCHEMA}
+    try:
+        config = load_config(algo, params.get("config", ""), overrides)
+    except StartupError:
+        return 1              # check_cells reports the bad config with the run's name
+    return math.ceil(grid["episodes"] / config["episodes_per_update"])
 
 
 def check_cells(grid, path):
@@ -224,7 +252,8 @@ class Grid:
     def show(self):
         counts = {s: sum(1 for v in self.status.values() if v == s)
                   for s in ("done", "running", "pending", "failed")}
-        running = ", ".join(f"{n} {self.epoch.get(n, 0)}/{self.grid['epochs']}"
+        epochs = dict(self.runs)
+        running = ", ".join(f"{n} {self.epoch.get(n, 0)}/{epochs[n]['epochs']}"
                             for n, s in self.status.items() if s == "running")
         print(f"[experiment] {counts['done']}/{len(self.runs)} done, {counts['running']} "
               f"running, {counts['pending']} pending, {counts['failed']} failed"
