@@ -1,6 +1,6 @@
 """``ros2 run rl_agent system``: the whole system in one command.
 
-    ros2 run rl_agent system --ros-args -p num_plants:=2 -p algo:=trpo -p epochs:=20
+    ros2 run rl_agent system --ros-args -p num_plants:=2 -p algo:=trpo -p epochs:=300
 
 Starts ``num_plants`` simulator processes (namespaces ``/cartpole_0 … /cartpole_{N-1}``),
 the intrinsic-reward node when ``intrinsic`` asks for one (over ROS), and the train node
@@ -10,7 +10,9 @@ fails. Its own parameters: ``num_plants`` (2), ``sim_model`` (``quanser_v19``),
 ``isolate`` (``true``: the run gets a ROS domain of its own, printed at start, so two
 systems never meet; ``false``: the caller's ``ROS_DOMAIN_ID``). Every other
 ``-p name:=value`` goes to the train node (``algo``, ``task``, ``epochs``, ``seed``,
-``out``, config keys …); ``plants`` is set here.
+``out``, config keys …); ``plants`` is set here. By default it trains TRPO on
+``CartpoleStabShort-v0`` until the deterministic policy reaches 0.99 of the maximum
+(``stop_at``, at most 300 epochs): what ``make run`` shows.
 
 Before anything starts, the train node checks its parameters (``-p check:=true``): a bad
 one stops the command with the train node's one-line message, nothing written.
@@ -39,7 +41,8 @@ OWN_PARAMETERS = (
     ParamSpec("isolate", True, bool,
               description="a ROS domain of its own (false: the caller's ROS_DOMAIN_ID)"),
 )
-DEFAULT_TRAIN = {"algo": "trpo", "task": "CartpoleStabShort-v0", "epochs": "300", "stop_at": "0.99"}
+DEFAULT_TRAIN = {"algo": "trpo", "task": "CartpoleStabShort-v0", "epochs": "300",
+                 "stop_at": "0.99"}           # train until solved (README)
 SIM_RESTARTS = 3           # a sim that ends is started again this often (the train waits)
 USAGE = launcher_usage("ros2 run rl_agent system", OWN_PARAMETERS,
                        "-p <train parameter>:=VALUE ...")
