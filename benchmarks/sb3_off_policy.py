@@ -21,8 +21,10 @@ Differences that remain, by SB3's design: its DQN loss is Huber (smooth L1), our
 OU noise is Euler–Maruyama with dt = 1 (stationary std σ/√(2θ − θ²) = 0.38 against our
 exact σ/√(2θ) = 0.37); before ``learning_starts`` (= the batch size, when our first
 update happens) SB3 acts uniformly at random, ours with the initial network (+ noise);
-SB3 updates on every ``train_freq``-th step of its one env, ours every
-``steps_between_updates`` steps — the same here. Gradient clipping of SB3's DQN is
+SB3 updates on every ``train_freq``-th step of its vectorised env, ours every
+``steps_between_updates`` samples — the same here: with ``--envs N``, SB3 makes N gradient
+steps every ``train_freq`` steps of its N envs (``gradient_steps=N``), one per
+``steps_between_updates`` samples as ours. Gradient clipping of SB3's DQN is
 switched off (``max_grad_norm`` huge) to match ours.
 
 Skips (exit 0, one line) when stable-baselines3 is not installed; install it into the
@@ -30,6 +32,11 @@ venv only (``.venv/bin/pip install stable-baselines3``), it is not a dependency.
 
     .venv/bin/python benchmarks/sb3_off_policy.py             # 3 seeds, about 10 minutes
     .venv/bin/python benchmarks/sb3_off_policy.py --quick     # 1 seed, small budgets
+    .venv/bin/python benchmarks/sb3_off_policy.py --envs 16   # 16 envs (plants) each side
+
+With ``--envs N`` (default 1) ours runs on N in-process plants (a VecTaskEnv of N, seeded
+s, s + 1, …) and SB3 on ``make_vec_env(n_envs=N, seed=s)`` (DummyVecEnv), the same budget
+in samples; results go to ``sb3_off_policy.json`` (N = 1) or ``sb3_off_policy_envs<N>.json``.
 """
 import argparse
 import sys
@@ -67,12 +74,12 @@ def discrete_voltages(env, voltages):
     return DiscreteVoltages(env)
 
 
-def sb3_dqn_arguments(config):
+def sb3_dqn_arguments(config, envs=1):
     from rl_agent.algorithms.networks import ACTIVATIONS
     return {"learning_rate": config["l_rate"], "buffer_size": config["replay_storage_size"],
             "learning_starts": config["batch_size"], "batch_size": config["batch_size"],
             "tau": 1.0, "gamma": config["gamma"],
-            "train_freq": config["steps_between_updates"], "gradient_steps": 1,
+            "train_freq": config["steps_between_updates"], "gradient_steps": envs,
             "target_update_interval": config["steps_between_frozen_network_updates"],
             "exploration_initial_eps": config["epsilon"],
             "exploration_final_eps": config["epsilon"], "exploration_fraction": 1.0,
@@ -81,19 +88,22 @@ def sb3_dqn_arguments(config):
                               "activation_fn": ACTIVATIONS[config["activation"]]}}
 
 
-def sb3_ddpg_arguments(config):
+def sb3_ddpg_arguments(config, envs=1):
     import numpy as np
-    from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise
+    from stable_baselines3.common.noise import (OrnsteinUhlenbeckActionNoise,
+                                                VectorizedActionNoise)
 
     from rl_agent.algorithms.networks import ACTIVATIONS
     if config["l_rate_actor"] != config["l_rate_critic"]:
         raise ValueError("SB3's DDPG has one learning rate for actor and critic")
     noise = OrnsteinUhlenbeckActionNoise(np.zeros(1), config["ou_sigma"] * np.ones(1),
                                          theta=config["ou_theta"], dt=1.0)
+    if envs > 1:
+        noise = VectorizedActionNoise(noise, envs)
     return {"learning_rate": config["l_rate_actor"], "buffer_size": config["replay_storage_size"],
             "learning_starts": config["batch_size"], "batch_size": config["batch_size"],
             "tau": config["target_network_update_factor"], "gamma": config["gamma"],
-            "train_freq": config["steps_between_updates"], "gradient_steps": 1,
+            "train_freq": config["steps_between_updates"], "gradient_steps": envs,
             "action_noise": noise,
             "policy_kwargs": {"net_arch": list(config["hidden_shape"]),
                               "activation_fn": ACTIVATIONS[config["activation"]]}}
@@ -107,10 +117,10 @@ def config_of(algo):
     return configs.override(configs.load(name), overrides)
 
 
-def train_ours(algo, config, seed, budget):
+def train_ours(algo, config, seed, budget, envs):
     from cartpole_sim import tasks
     task = CASES[algo][0]
-    env = tasks.VecTaskEnv(task, 1, seed=seed)
+    env = tasks.VecTaskEnv(task, envs, seed=seed)
     agent = common.make_agent(algo, config, env, seed)
     samples, training_returns, updates = 0, [], 0
     start, cpu_start = time.perf_counter(), time.process_time()
@@ -125,7 +135,7 @@ def train_ours(algo, config, seed, budget):
         "updates": updates, "training_returns": training_returns}
 
 
-def train_sb3(algo, config, seed, budget):
+def train_sb3(algo, config, seed, budget, envs):
     import gymnasium
     import numpy as np
     from stable_baselines3 import DDPG, DQN
@@ -137,17 +147,17 @@ def train_sb3(algo, config, seed, budget):
     if algo == "dqn":
         voltages = list(config["actions"])
         vec_env = make_vec_env(lambda: discrete_voltages(gymnasium.make(task), voltages),
-                               n_envs=1, seed=seed)
+                               n_envs=envs, seed=seed)
         model = DQN("MlpPolicy", vec_env, seed=seed, device="cpu", verbose=0,
-                    **sb3_dqn_arguments(config))
+                    **sb3_dqn_arguments(config, envs))
     else:
-        vec_env = make_vec_env(lambda: gymnasium.make(task), n_envs=1, seed=seed)
+        vec_env = make_vec_env(lambda: gymnasium.make(task), n_envs=envs, seed=seed)
         model = DDPG("MlpPolicy", vec_env, seed=seed, device="cpu", verbose=0,
-                     **sb3_ddpg_arguments(config))
+                     **sb3_ddpg_arguments(config, envs))
     start, cpu_start = time.perf_counter(), time.process_time()
     model.learn(total_timesteps=budget)
     seconds, cpu = time.perf_counter() - start, time.process_time() - cpu_start
-    returns = [round(r, 2) for r in vec_env.envs[0].get_episode_rewards()]
+    returns = [round(r, 2) for monitor in vec_env.envs for r in monitor.get_episode_rewards()]
     vec_env.close()
     if algo == "dqn":
         def act(obs):
@@ -160,14 +170,14 @@ def train_sb3(algo, config, seed, budget):
                  "updates": int(model._n_updates), "training_returns": returns}
 
 
-def compare(algo, seed, budget):
+def compare(algo, seed, budget, envs=1):
     from cartpole_sim import tasks
     config = config_of(algo)
     spec = tasks.get_task(CASES[algo][0])
-    row = {"algo": algo, "task": spec.id, "seed": seed}
+    row = {"algo": algo, "task": spec.id, "seed": seed, "envs": envs}
     for name, train in (("ours", train_ours), ("sb3", train_sb3)):
         load = common.load_average()
-        act, record = train(algo, config, seed, budget)
+        act, record = train(algo, config, seed, budget, envs)
         returns = common.evaluate_policy(spec.id, act, EVAL_EPISODES[algo])
         mean = sum(returns) / len(returns)
         record.update(eval_returns=[round(r, 2) for r in returns], eval_mean=round(mean, 2),
@@ -210,6 +220,7 @@ def main(argv=None):
     parser.add_argument("--algos", nargs="+", default=list(CASES), choices=list(CASES))
     parser.add_argument("--scale", type=float, default=1.0, help="multiplies the budgets")
     parser.add_argument("--quick", action="store_true", help="1 seed, budgets x 0.2")
+    parser.add_argument("--envs", type=int, default=1, help="envs (plants) per run, both sides")
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args(argv)
     if common.skipped_without_sb3("sb3_off_policy"):
@@ -219,7 +230,7 @@ def main(argv=None):
     common.use_one_thread()
     import stable_baselines3
     start, load_before = time.monotonic(), common.load_average()
-    rows = [compare(algo, seed, int(CASES[algo][3] * args.scale))
+    rows = [compare(algo, seed, int(CASES[algo][3] * args.scale), args.envs)
             for algo in args.algos for seed in args.seeds]
     totals = {algo: summary(rows, algo) for algo in args.algos}
     print()
@@ -232,13 +243,14 @@ def main(argv=None):
           "" if t["return_fraction_ratio"] is None else f"{t['return_fraction_ratio']:.2f}")
          for a, t in totals.items()])
     result = {"benchmark": "sb3_off_policy", "stable_baselines3": stable_baselines3.__version__,
-              "quick": args.quick, "scale": args.scale,
+              "quick": args.quick, "scale": args.scale, "envs": args.envs,
               "budgets": {a: int(CASES[a][3] * args.scale) for a in args.algos},
               "command": "python " + " ".join([str(Path(sys.argv[0]).as_posix())] + sys.argv[1:]),
               "seconds": round(time.monotonic() - start, 1),
               "load_average_1min_before": load_before, "summary": totals, "rows": rows}
     if not args.no_write:
-        common.write_results("sb3_off_policy", result)
+        common.write_results("sb3_off_policy" + (f"_envs{args.envs}" if args.envs > 1 else ""),
+                             result)
     return 0
 
 
