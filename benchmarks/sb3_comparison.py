@@ -18,6 +18,11 @@ the venv only (``.venv/bin/pip install stable-baselines3``), it is not a depende
 
     .venv/bin/python benchmarks/sb3_comparison.py                 # 3 seeds x 100k samples
     .venv/bin/python benchmarks/sb3_comparison.py --quick         # 1 seed x 10k samples
+    .venv/bin/python benchmarks/sb3_comparison.py --envs 16       # 16 envs (plants) each side
+
+With ``--envs N`` above 8, ours collects N episodes per update (episodes_per_update = N,
+so no plant idles) and SB3's rollout is scaled alike (n_steps = 768 · N/8 / N per env,
+the same samples per update); results go to ``sb3_comparison_envs<N>.json``.
 """
 import argparse
 import math
@@ -58,7 +63,7 @@ def split_activation_policy(actor_activation, critic_activation):
     from stable_baselines3.common.policies import ActorCriticPolicy
     from torch import nn
 
-    from rl_agent.algorithms.networks import ACTIVATIONS
+    from intrinsic_reward.nets import ACTIVATIONS
     actor_type, critic_type = ACTIVATIONS[actor_activation], ACTIVATIONS[critic_activation]
 
     class SplitActivationPolicy(ActorCriticPolicy):
@@ -73,7 +78,7 @@ def split_activation_policy(actor_activation, critic_activation):
 def sb3_arguments(config, n_steps, max_grad_norm):
     """Keyword arguments of ``stable_baselines3.PPO`` mapped from our config; a
     ``max_grad_norm`` of 0 turns SB3's gradient clipping off (ours has none)."""
-    from rl_agent.algorithms.networks import ACTIVATIONS
+    from intrinsic_reward.nets import ACTIVATIONS
     policy = split_activation_policy(config["activation_actor"], config["activation_critic"])
     return {
         "policy": policy, "n_steps": n_steps, "batch_size": config["mini_batch_size"],
@@ -213,6 +218,11 @@ def main(argv=None):
     common.use_one_thread()
     import stable_baselines3
     config = common.load_config(ALGO)
+    if args.envs > config["episodes_per_update"]:
+        scale = args.envs / config["episodes_per_update"]
+        config = common.load_config(ALGO, episodes_per_update=args.envs)
+        if args.n_steps == SB3_N_STEPS:
+            args.n_steps = math.ceil(SB3_N_STEPS * scale / args.envs)
     start = time.monotonic()
     rows = [compare_seed(config, seed, args) for seed in args.seeds]
     totals = summary(rows)
@@ -224,7 +234,7 @@ def main(argv=None):
     sb3["max_grad_norm"] = args.sb3_max_grad_norm or None     # None: clipping off
     sb3["policy_kwargs"] = {k: (v.__name__ if isinstance(v, type) else v)
                             for k, v in sb3["policy_kwargs"].items()}
-    common.write_results("sb3_comparison", {
+    common.write_results("sb3_comparison" + (f"_envs{args.envs}" if args.envs > 1 else ""), {
         "benchmark": "sb3_comparison", "task": TASK, "config": config["name"],
         "stable_baselines3": stable_baselines3.__version__, "samples_budget": args.samples,
         "envs": args.envs, "seeds": args.seeds, "eval_episodes": args.eval_episodes,

@@ -75,7 +75,7 @@ def discrete_voltages(env, voltages):
 
 
 def sb3_dqn_arguments(config, envs=1):
-    from rl_agent.algorithms.networks import ACTIVATIONS
+    from intrinsic_reward.nets import ACTIVATIONS
     return {"learning_rate": config["l_rate"], "buffer_size": config["replay_storage_size"],
             "learning_starts": config["batch_size"], "batch_size": config["batch_size"],
             "tau": 1.0, "gamma": config["gamma"],
@@ -93,7 +93,7 @@ def sb3_ddpg_arguments(config, envs=1):
     from stable_baselines3.common.noise import (OrnsteinUhlenbeckActionNoise,
                                                 VectorizedActionNoise)
 
-    from rl_agent.algorithms.networks import ACTIVATIONS
+    from intrinsic_reward.nets import ACTIVATIONS
     if config["l_rate_actor"] != config["l_rate_critic"]:
         raise ValueError("SB3's DDPG has one learning rate for actor and critic")
     noise = OrnsteinUhlenbeckActionNoise(np.zeros(1), config["ou_sigma"] * np.ones(1),

@@ -4,7 +4,10 @@ An :class:`IntrinsicSource` turns a batch of transitions into ``(r_im, r_aug, sc
 with R_aug = R_ex + C·R_im (eq. 4.1), C = ``scale``·``decay``^epoch (§4.1). On-policy
 agents ask once per rollout, off-policy agents once per algorithm update (thesis option 1,
 §4.3). :class:`LocalIntrinsic` computes in-process; ``rl_agent.intrinsic_ros.RosIntrinsic``
-asks the IM node and gets the same numbers for the same seed.
+asks the IM node and gets the same numbers for the same seed. A request
+(:meth:`IntrinsicSource.request`) may be answered later (:meth:`PendingRewards.result`):
+the IM node computes while the agent goes on, which the off-policy agents use to hide the
+round trip (docs/off_policy.md).
 """
 from typing import Protocol, Tuple, runtime_checkable
 
@@ -28,6 +31,10 @@ class IntrinsicSource(Protocol):
     def augment(self, obs, actions, next_obs, r_ex) -> Tuple[np.ndarray, np.ndarray, float]:
         """(r_im, r_aug, C) for one batch of transitions."""
 
+    def request(self, obs, actions, next_obs, r_ex) -> "PendingRewards":
+        """Ask for one batch's (r_im, r_aug, C) now; the answer comes by ``result()``. The
+        model learns from the batches in the order they are requested."""
+
     def state_dict(self) -> dict:
         """The source's learnt state for a checkpoint ({} when it lives elsewhere)."""
 
@@ -35,8 +42,24 @@ class IntrinsicSource(Protocol):
         """Restore what :meth:`state_dict` returned."""
 
 
+class PendingRewards(Protocol):
+    def result(self) -> Tuple[np.ndarray, np.ndarray, float]:
+        """(r_im, r_aug, C) of the requested batch (waits for it if need be)."""
+
+
+class ReadyRewards:
+    """An answer computed at the request."""
+
+    def __init__(self, answer):
+        self.answer = answer
+
+    def result(self):
+        return self.answer
+
+
 class ScheduledSource:
-    """The part every source shares: the method, C and its decay, the current epoch."""
+    """The part every source shares: the method, C and its decay, the current epoch;
+    :meth:`augment` is a request answered at once."""
 
     def __init__(self, method, obs_size, act_size, seed=0, scale=0.5, decay=1.0,
                  normalise=False):
@@ -51,6 +74,9 @@ class ScheduledSource:
     @property
     def scale(self):
         return scale_at(self.base_scale, self.decay, self.epoch)
+
+    def augment(self, obs, actions, next_obs, r_ex):
+        return self.request(obs, actions, next_obs, r_ex).result()
 
     @staticmethod
     def checked(source, r_im, r_aug, scale):
@@ -68,10 +94,11 @@ class LocalIntrinsic(ScheduledSource):
         self.rewarder = IntrinsicRewarder(self.method, self.obs_size, self.act_size,
                                           seed=self.seed, normalise=self.normalise)
 
-    def augment(self, obs, actions, next_obs, r_ex):
+    def request(self, obs, actions, next_obs, r_ex):
         scale = self.scale
         r_im, r_aug = self.rewarder(obs, actions, next_obs, r_ex, scale)
-        return self.checked(f"intrinsic model ({self.method})", r_im, r_aug, scale)
+        return ReadyRewards(self.checked(f"intrinsic model ({self.method})", r_im, r_aug,
+                                         scale))
 
     def state_dict(self):
         return self.rewarder.state_dict()

@@ -110,13 +110,18 @@ class RosIntrinsic(ScheduledSource):
             torch.save(state, buffer)
             self._state_request("set", buffer.getvalue())
 
-    def augment(self, obs, actions, next_obs, r_ex):
+    def request(self, obs, actions, next_obs, r_ex):
+        """Publish the batch now; the node answers while the agent goes on."""
         scale = self.scale
         batch_id = self.batch_id
         self.batch_id += 1
         self.publisher.publish(protocol.pack_transitions(
             batch_id, self.run_id, self.method, obs, actions, next_obs, r_ex, scale, self.seed,
             self.normalise))
+        return RequestedRewards(self, batch_id, r_ex, scale)
+
+    def answer_of(self, batch_id, r_ex, scale):
+        """(r_im, r_aug, C) of batch ``batch_id``, waiting for the node's answer."""
         answer = self._answer(self.inbox, protocol.rewards_ids, (batch_id, self.run_id),
                               self.refusals, f"batch {batch_id}")
         source = f"intrinsic reward node, batch {batch_id}"
@@ -128,3 +133,13 @@ class RosIntrinsic(ScheduledSource):
             raise JobError(f"{source}: the answer's r_ex are not the batch's (an answer to "
                            "another batch?)")
         return self.checked(source, r_im, r_aug, scale)
+
+
+class RequestedRewards:
+    """A batch sent to the IM node; :meth:`result` waits for its answer."""
+
+    def __init__(self, source, batch_id, r_ex, scale):
+        self.source, self.batch_id, self.r_ex, self.scale = source, batch_id, r_ex, scale
+
+    def result(self):
+        return self.source.answer_of(self.batch_id, self.r_ex, self.scale)

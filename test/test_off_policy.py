@@ -17,6 +17,7 @@ from rl_agent.algorithms.ddpg import DDPG, ddpg_target, soft_update
 from rl_agent.algorithms.dqn import DQN, dqn_target, td_loss
 from rl_agent.algorithms.noise import EpsilonGreedy, OrnsteinUhlenbeck
 from rl_agent.algorithms.replay_buffer import ReplayBuffer
+from rl_agent.intrinsic import ReadyRewards
 
 torch.set_num_threads(1)
 
@@ -281,7 +282,7 @@ def test_ddpg_actions_lie_in_the_action_space():
 
 def test_update_rewards_is_the_one_place_rewards_come_from():
     class Shifted(DQN):
-        def update_rewards(self, batch):
+        def update_rewards(self, batch, pending=None):
             self.seen = batch.rewards
             return batch.rewards + 1000.0
 
@@ -301,9 +302,12 @@ class FakeIntrinsic:
     def __init__(self):
         self.calls, self.loaded = [], None
 
-    def augment(self, obs, actions, next_obs, r_ex):
+    def request(self, obs, actions, next_obs, r_ex):
         self.calls.append((obs, actions, next_obs, r_ex))
-        return np.ones(len(r_ex)), r_ex + 0.5, 0.5
+        return ReadyRewards((np.ones(len(r_ex)), r_ex + 0.5, 0.5))
+
+    def augment(self, obs, actions, next_obs, r_ex):
+        return self.request(obs, actions, next_obs, r_ex).result()
 
     def state_dict(self):
         return {"calls": torch.tensor(len(self.calls))}
@@ -324,7 +328,9 @@ def test_an_intrinsic_source_augments_every_update_batch_with_applied_voltages(a
                                                                                     rewards)
     statistics = []
     agent.learn(3, statistics)
-    assert len(source.calls) == len(seen) == 3
+    # each update's batch is asked for right after the previous update: 3 used, 1 prepared
+    assert len(seen) == 3 and len(source.calls) == 4
+    assert agent._prepared is not None
     for (obs, actions, next_obs, r_ex), (batch, rewards) in zip(source.calls, seen):
         np.testing.assert_allclose(obs, batch.obs.numpy())
         np.testing.assert_allclose(rewards.numpy(), batch.rewards.numpy() + 0.5, rtol=1e-6)
@@ -335,10 +341,29 @@ def test_an_intrinsic_source_augments_every_update_batch_with_applied_voltages(a
     summary = agent._statistics(statistics)
     assert (summary["r_im_mean"], summary["intrinsic_scale"]) == (1.0, 0.5)
     state = agent.state_dict()
-    assert int(state["intrinsic"]["calls"]) == 3
+    assert int(state["intrinsic"]["calls"]) == 4
     fresh = ALGORITHM_CLASSES[algo](small_config(algo), 5, 1, intrinsic=FakeIntrinsic())
     fresh.load_state_dict(state)
-    assert fresh.intrinsic.loaded == 3
+    assert fresh.intrinsic.loaded == 4
+
+
+@pytest.mark.parametrize("algo", ["dqn", "ddpg"])
+def test_an_epoch_uses_each_prepared_batch_next_and_leaves_nothing_pending(algo):
+    source = FakeIntrinsic()
+    env = tasks.VecTaskEnv("CartpoleStabShort-v0", 2, seed=0)
+    agent = ALGORITHM_CLASSES[algo](small_config(algo, steps_between_updates=2),
+                                    env.spec.observation_size, 1, seed=0, intrinsic=source)
+    used = []
+    original = agent.update
+    agent.update = lambda batch, rewards: used.append(batch.obs.clone()) or original(batch,
+                                                                                     rewards)
+    result = agent.run_epoch(env)
+    assert agent._prepared is None and result.statistics["updates"] == len(used) > 0
+    # the first update drew its own batch, every later one the batch asked for after the
+    # update before it; the batch prepared after the last update was answered, not used
+    assert len(source.calls) == len(used) + 1
+    for (obs, *_), batch_obs in zip(source.calls, used):
+        np.testing.assert_array_equal(obs, batch_obs.numpy())
 
 
 # -- checkpoints and resume ----------------------------------------------------------------------

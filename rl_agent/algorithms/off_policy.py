@@ -21,7 +21,12 @@ wall time, not the number of updates per sample.
 The reward an update learns from comes from ONE place, :meth:`update_rewards`: the
 batch's extrinsic rewards, or with an ``intrinsic`` source (rl_agent.intrinsic) R_aug =
 R_ex + C·R_im of the sampled batch (eq. 4.1; thesis option 1, rewards computed per
-algorithm update). Its time is reported as ``intrinsic_time``.
+algorithm update). Its time is reported as ``intrinsic_time``. With a source, each
+update's batch is drawn (and its rewards requested) right after the previous update, so
+the IM node computes them while the plants step instead of the agent waiting for a round
+trip; the first update of an epoch draws its own, and a batch still prepared when the
+epoch ends is answered and left unused (an epoch leaves nothing pending, so a resumed run
+continues exactly). Local and ROS sources do the same, so they give the same numbers.
 """
 import time
 
@@ -47,6 +52,7 @@ class OffPolicyAgent:
         self.steps = 0                        # agent steps stored, over all plants
         self.updates = 0                      # gradient updates made
         self._intrinsic_statistics = []       # (mean r_im, C) per update of this epoch
+        self._prepared = None                 # (batch, pending rewards) of the next update
 
     # -- what an algorithm provides ---------------------------------------------------------
     def explore(self, obs):
@@ -86,15 +92,29 @@ class OffPolicyAgent:
         """Exploring voltages (N, 1)."""
         return self.explore(obs)[1][:, None]
 
-    def update_rewards(self, batch):
+    def request_rewards(self, batch):
+        """Ask the intrinsic source for this batch's R_im (None without a source)."""
+        if self.intrinsic is None:
+            return None
+        return self.intrinsic.request(batch.obs, self.applied_actions(batch.actions),
+                                      batch.next_obs, batch.rewards)
+
+    def update_rewards(self, batch, pending=None):
         """The rewards an update learns from: extrinsic, or R_ex + C·R_im (eq. 4.1) from the
-        intrinsic source, computed on this batch (thesis option 1)."""
+        intrinsic source, computed on this batch (thesis option 1; ``pending``: the answer
+        to :meth:`request_rewards` of this batch, if asked already)."""
         if self.intrinsic is None:
             return batch.rewards
-        r_im, r_aug, scale = self.intrinsic.augment(
-            batch.obs, self.applied_actions(batch.actions), batch.next_obs, batch.rewards)
+        r_im, r_aug, scale = (pending or self.request_rewards(batch)).result()
         self._intrinsic_statistics.append((float(np.mean(r_im)), float(scale)))
         return torch.as_tensor(r_aug, dtype=torch.float32)
+
+    def _draw(self):
+        """(a sampled batch, its pending rewards), and the seconds spent asking for them."""
+        batch = self.buffer.sample(self.config["batch_size"], self.generator)
+        start = time.perf_counter()
+        pending = self.request_rewards(batch)
+        return (batch, pending), time.perf_counter() - start
 
     def run_epoch(self, env):
         n = env.num_envs
@@ -125,6 +145,12 @@ class OffPolicyAgent:
             sample_time += learn_start - start
             intrinsic_time += self.learn(len(rows), statistics)
             update_time += time.perf_counter() - learn_start
+        if self._prepared is not None:      # answered and left unused: nothing pending
+            start = time.perf_counter()
+            self._prepared[1].result()
+            self._prepared = None
+            intrinsic_time += time.perf_counter() - start
+            update_time += time.perf_counter() - start
         result = EpochResult(returns, shadow, lengths, int(lengths.sum()), sample_time,
                              update_time - intrinsic_time, intrinsic_time,
                              self._statistics(statistics))
@@ -141,13 +167,19 @@ class OffPolicyAgent:
             self.steps += 1
             if self.steps % cfg["steps_between_updates"] == 0 and len(self.buffer) >= \
                     cfg["batch_size"]:
-                batch = self.buffer.sample(cfg["batch_size"], self.generator)
+                if self._prepared is None:
+                    self._prepared, asking = self._draw()
+                    intrinsic += asking
+                (batch, pending), self._prepared = self._prepared, None
                 start = time.perf_counter()
-                rewards = self.update_rewards(batch)
+                rewards = self.update_rewards(batch, pending)
                 intrinsic += time.perf_counter() - start
                 statistics.append(self.update(batch, rewards))
                 self.updates += 1
                 require_finite_statistics(f"update {self.updates}", statistics[-1])
+                if self.intrinsic is not None:     # the next update's batch, asked now
+                    self._prepared, asking = self._draw()
+                    intrinsic += asking
             self.after_step()
         return intrinsic
 
