@@ -37,19 +37,18 @@ class TimedEnv:
     def __getattr__(self, name):
         return getattr(self.env, name)
 
-    def step(self, *args, **kwargs):
+    def _timed(self, method, args, kwargs):
         start = time.perf_counter()
         try:
-            return self.env.step(*args, **kwargs)
+            return method(*args, **kwargs)
         finally:
             self.seconds += time.perf_counter() - start
 
+    def step(self, *args, **kwargs):
+        return self._timed(self.env.step, args, kwargs)
+
     def reset(self, *args, **kwargs):
-        start = time.perf_counter()
-        try:
-            return self.env.reset(*args, **kwargs)
-        finally:
-            self.seconds += time.perf_counter() - start
+        return self._timed(self.env.reset, args, kwargs)
 
 
 def make_intrinsic(method, obs_size, seed):
