@@ -82,21 +82,21 @@ class IntrinsicMethod:
             for start in range(0, n, size):
                 self.scores_and_step(batch.rows(order[start:start + size]))
 
+    @torch.no_grad()
     def scores_and_step(self, batch):
         """The batch's per-transition scores from one forward pass, then one Adam step on the
         model's loss. The loss's gradient with respect to the network output f(s, a) (and
-        σ_Φ) is written out in :meth:`score_and_gradient`, so backpropagation runs through
-        the network only (per 128-row update 6 % less time for Prediction Error, 13 % for
-        Surprisal, than autograd through the loss)."""
-        predicted_change = self.model.net(batch.inputs)
-        with torch.no_grad():
-            scores, output_gradient, log_std_gradient = self.score_and_gradient(
-                predicted_change, batch)
-        self.optimizer.zero_grad()
+        σ_Φ) is written out in :meth:`score_and_gradient`, and the network's by the chain
+        rule written out (``MLP.backward``): no autograd graph, whose bookkeeping costs more
+        than the arithmetic at these sizes (docs/benchmarks.md)."""
+        predicted_change, kept = self.model.net.forward_keeping(batch.inputs)
+        scores, output_gradient, log_std_gradient = self.score_and_gradient(
+            predicted_change, batch)
+        of = dict(zip(self.model.net.parameters(),
+                      self.model.net.backward(kept, output_gradient)[0]))
         if log_std_gradient is not None:
-            self.model.log_std.grad = log_std_gradient
-        predicted_change.backward(output_gradient)
-        self.optimizer.step()
+            of[self.model.log_std] = log_std_gradient
+        self.optimizer.step([of[parameter] for parameter in self.optimizer.params])
         return scores
 
     def scores_then_learn(self, batch):
