@@ -4,6 +4,7 @@ dead IM node is a clear timeout error."""
 import json
 
 import numpy as np
+import pytest
 import torch
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
@@ -107,13 +108,16 @@ def test_every_algorithm_trains_with_each_method_over_ros(ros_launch, tmp_path):
             row = _metrics(out)[-1]
             assert row["intrinsic_time"] > 0 and np.isfinite(row["r_im_mean"])
         node.stop()
-    # the ROS rewards are the in-process ones: same returns, same mean R_im
-    local = _train(ros_launch, tmp_path / "local", "ppo_local", algo="ppo",
-                   intrinsic="surprisal", intrinsic_transport="local")
-    assert local.wait(TRAIN_TIMEOUT) == 0, local.output()
-    ros_row, local_row = _metrics(tmp_path / "ppo-surprisal")[-1], _metrics(tmp_path / "local")[-1]
-    for key in ("return_mean", "r_im_mean", "samples"):
-        assert ros_row[key] == local_row[key], key
+    # the ROS rewards are the in-process ones: same returns, same mean R_im (for DQN with
+    # each update's batch asked for one update ahead, docs/off_policy.md)
+    for algo in ("ppo", "dqn"):
+        local = _train(ros_launch, tmp_path / f"{algo}-local", f"{algo}_local", algo=algo,
+                       intrinsic="surprisal", intrinsic_transport="local")
+        assert local.wait(TRAIN_TIMEOUT) == 0, local.output()
+        ros_row = _metrics(tmp_path / f"{algo}-surprisal")[-1]
+        local_row = _metrics(tmp_path / f"{algo}-local")[-1]
+        for key in ("return_mean", "r_im_mean", "samples"):
+            assert ros_row[key] == local_row[key], (algo, key)
 
 
 def test_a_dead_im_node_gives_a_timeout_error(ros_launch, tmp_path):
@@ -161,19 +165,21 @@ def test_a_non_finite_answer_stops_the_run_and_keeps_the_good_checkpoint(
     assert torch.load(out / "checkpoint.pt", weights_only=True)["epoch"] == 1
 
 
-def test_a_resumed_run_gets_its_model_back_from_the_im_node(ros_launch, tmp_path):
+@pytest.mark.parametrize("algo, keys", [
+    ("ppo", ("return_mean", "samples", "r_im_mean", "value_loss", "kl")),
+    ("dqn", ("return_mean", "samples", "r_im_mean", "loss", "q_mean"))])
+def test_a_resumed_run_gets_its_model_back_from_the_im_node(ros_launch, tmp_path, algo, keys):
     """In-process plants, the IM node over ROS: 2 epochs, then a new train process resuming
     to 4, gives exactly the numbers of 4 epochs in one go (the model's state travels with
-    the checkpoint)."""
+    the checkpoint; DQN's epochs leave no batch pending)."""
     node = _im_node(ros_launch, "surprisal")
-    whole = _train(ros_launch, tmp_path / "whole", "whole", algo="ppo", transport="local",
+    whole = _train(ros_launch, tmp_path / "whole", "whole", algo=algo, transport="local",
                    intrinsic="surprisal", epochs=4)
     assert whole.wait(TRAIN_TIMEOUT) == 0, whole.output()
     for epochs in (2, 4):
-        part = _train(ros_launch, tmp_path / "cut", f"cut{epochs}", algo="ppo",
+        part = _train(ros_launch, tmp_path / "cut", f"cut{epochs}", algo=algo,
                       transport="local", intrinsic="surprisal", epochs=epochs)
         assert part.wait(TRAIN_TIMEOUT) == 0, part.output()
-    keys = ("return_mean", "samples", "r_im_mean", "value_loss", "kl")
     assert [[r[k] for k in keys] for r in _metrics(tmp_path / "cut")] == \
         [[r[k] for k in keys] for r in _metrics(tmp_path / "whole")]
     state = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=True)
