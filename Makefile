@@ -25,7 +25,8 @@ test: $(STAMP)
 # SB3 comparisons need `$(VENV)/bin/pip install stable-baselines3` first (benchmark-only).
 BENCHMARKS := physics_speed sim_node_latency sim_vs_real controller_returns train_speed \
 	stab_reproduction off_policy_speed intrinsic_overhead recorder_throughput \
-	sb3_comparison sb3_off_policy dqn_swingup load_sims
+	sb3_comparison sb3_off_policy dqn_swingup load_sims update_speed scaling ros_step \
+	plants_learning
 
 bench: $(STAMP)
 	@for b in $(BENCHMARKS); do echo "== $$b"; $(VENV)/bin/python benchmarks/$$b.py || exit 1; done
