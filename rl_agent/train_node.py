@@ -190,7 +190,9 @@ def train(node, executor):
     remote = params["transport"] == "ros"
     print(f"train: {params['algo']} ({config['name']}) on {params['task']}, "
           f"{len(plants)} {env.plant.mode + ' ' if remote else ''}plant(s) over "
-          f"{params['transport']}, {epochs} epochs, run directory {run_dir.path}", flush=True)
+          f"{params['transport']}, {epochs} epochs"
+          + (f" or until solved ({params['stop_at']} of the maximum)" if params["stop_at"] else "")
+          + f", run directory {run_dir.path}", flush=True)
     trainer = Trainer(agent, env, run_dir, epochs, progress=lambda line: print(line, flush=True),
                       publish=lambda row: publisher.publish(epoch_message(row)),
                       timing=env.plant if remote else None, stop_at=params["stop_at"],
