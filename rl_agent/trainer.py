@@ -181,6 +181,9 @@ class Trainer:
                     intrinsic_time=result.intrinsic_time, wall_time=self.wall_time,
                     deadline_misses=misses, state_gaps=gaps, lost_episodes=lost)
                 row.update({k: float(v) for k, v in result.statistics.items()})
+                # evaluated before the epoch is committed: a kill meanwhile reruns both
+                evaluation = self._evaluate() if self.stop_at > 0.0 and \
+                    row["return_fraction"] >= self.evaluate_from else None
                 self.checkpoint(row)
             except NonFiniteError as error:
                 raise NonFiniteError(f"epoch {committed + 1}: {error}; the checkpoint of "
@@ -199,29 +202,27 @@ class Trainer:
                           + (f"  deadline misses {misses}" if misses else "")
                           + (f"  state gaps {gaps}" if gaps else "")
                           + (f"  lost episodes {lost}" if lost else ""))
-            if self.stop_at > 0.0 and row["return_fraction"] >= self.evaluate_from \
-                    and self._evaluate(row):
-                break
+            if evaluation is not None:
+                self.progress(evaluation)
+                if self.solved is not None:
+                    break
         return rows
 
     def _is_solved(self):
         return self.solved is not None and 0.0 < self.stop_at <= self.solved["fraction"]
 
-    def _evaluate(self, row):
-        """The deterministic policy on ``evaluation_episodes`` episodes; True (and the
-        checkpoint says so) when their mean return reaches ``stop_at`` of the maximum."""
+    def _evaluate(self):
+        """The deterministic policy on ``evaluation_episodes`` episodes; ``solved`` is set
+        when their mean return reaches ``stop_at`` of the maximum. Returns the line to say."""
         start = time.monotonic()
         returns = evaluate(self.agent, self.env, self.evaluation_episodes)
         fraction = float(self.env.spec.fraction_of_max(returns.mean()))
-        self.progress(f"evaluation after epoch {self.epoch}: {len(returns)} deterministic "
-                      f"episodes, mean return {returns.mean():.1f} ({fraction:.3f} of max, "
-                      f"goal {self.stop_at}) in {format_duration(time.monotonic() - start)}")
-        if fraction < self.stop_at:
-            return False
-        self.solved = {"epoch": self.epoch, "fraction": fraction,
-                       "returns": [float(r) for r in returns]}
-        self.checkpoint(row)
-        return True
+        if fraction >= self.stop_at:
+            self.solved = {"epoch": self.epoch, "fraction": fraction,
+                           "returns": [float(r) for r in returns]}
+        return (f"evaluation after epoch {self.epoch}: {len(returns)} deterministic "
+                f"episodes, mean return {returns.mean():.1f} ({fraction:.3f} of max, goal "
+                f"{self.stop_at}) in {format_duration(time.monotonic() - start)}")
 
     def _timing_counts(self):
         """(deadline misses, state gaps, lost episodes) so far."""

@@ -42,6 +42,7 @@ def test_stops_at_the_first_passing_evaluation_and_a_resume_stops_at_once(tmp_pa
 
     def fake_evaluate(agent, env, episodes):
         evaluated.append((agent.epochs, episodes))
+        env.reset()                       # evaluation episodes draw start states too
         return np.full(episodes, results[agent.epochs] * maximum)
     monkeypatch.setattr(trainer_module, "evaluate", fake_evaluate)
     lines = []
@@ -52,6 +53,9 @@ def test_stops_at_the_first_passing_evaluation_and_a_resume_stops_at_once(tmp_pa
     assert evaluated == [(3, 3), (4, 3)]      # from the first epoch at ≥ 0.5, until solved
     assert [r["epoch"] for r in rows] == [1, 2, 3, 4]
     assert run.solved["epoch"] == 4 and abs(run.solved["fraction"] - 0.995) < 1e-9
+    # the epoch is committed after its evaluation: a resume continues from the same starts
+    saved = RunDir(str(tmp_path)).load_checkpoint()["env_random_state"]
+    assert repr(saved) == repr(env.random_state())
     assert sum(line.startswith("evaluation after epoch 3: 3 deterministic episodes")
                for line in lines) == 1
     again = Trainer(ScriptedAgent([0.99] * 7, maximum), env, RunDir(str(tmp_path)), 7,
