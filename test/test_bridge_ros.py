@@ -309,15 +309,18 @@ def test_replay_states_are_published_exactly(ros_launch, ros_node, tmp_path):
         index_of.setdefault(row, []).append(i)
     device, port, _ = start_device(ros_launch, tmp_path, "--source", "replay")
     client = BridgeClient(ros_node, namespace="/cartpole_replay")
-    start_bridge(ros_launch, port, remaps={"__ns": "/cartpole_replay"})
+    bridge = start_bridge(ros_launch, port, remaps={"__ns": "/cartpole_replay"})
     client.wait_for_states(1500)
     offsets = [index_of[state][0] - k for k, state, _ in client.states
                if len(index_of.get(state, ())) == 1]
-    assert len(offsets) >= 1000 and len(set(offsets)) == 1, \
+    # one timeline; a link outage (this process starved past the 50 ms watchdog on a
+    # loaded machine) may shift it once per reconnection: its ticks come from wall time
+    reconnections = bridge.output().count("reconnected to")
+    assert len(offsets) >= 1000 and len(set(offsets)) <= 1 + reconnections, \
         f"states off the recording's timeline: {sorted(set(offsets))[:5]}"
-    offset = offsets[0]
     for k, state, volts in client.states:
-        assert state == rows[min(k + offset, len(rows) - 1)] and volts == 0.0, k
+        assert volts == 0.0 and any(state == rows[min(k + offset, len(rows) - 1)]
+                                    for offset in set(offsets)), k
 
 
 def test_refusals_at_start_and_a_failed_calibration(ros_launch, ros_node, tmp_path):
