@@ -92,11 +92,11 @@ class IntrinsicMethod:
         predicted_change, kept = self.model.net.forward_keeping(batch.inputs)
         scores, output_gradient, log_std_gradient = self.score_and_gradient(
             predicted_change, batch)
-        of = dict(zip(self.model.net.parameters(),
-                      self.model.net.backward(kept, output_gradient)[0]))
+        gradient_of = dict(zip(self.model.net.parameters(),
+                               self.model.net.backward(kept, output_gradient)[0]))
         if log_std_gradient is not None:
-            of[self.model.log_std] = log_std_gradient
-        self.optimizer.step([of[parameter] for parameter in self.optimizer.params])
+            gradient_of[self.model.log_std] = log_std_gradient
+        self.optimizer.step([gradient_of[parameter] for parameter in self.optimizer.params])
         return scores
 
     def scores_then_learn(self, batch):

@@ -21,33 +21,14 @@ class FusedAdam:
         self._step_counts = torch.zeros(len(self.params), dtype=torch.float32)
         self.steps = list(self._step_counts.unbind())     # views: one add_ bumps them all
 
-    def zero_grad(self):
-        for parameter in self.params:
-            parameter.grad = None
-
     @torch.no_grad()
-    def step(self, grads=None):
-        """One Adam step of every parameter, with ``grads`` (one per parameter, e.g. from
-        ``torch.autograd.grad``) or else the parameters' ``.grad`` (as torch.optim.Adam:
-        a parameter without one is left alone)."""
-        if grads is None:
-            grads = [p.grad for p in self.params]
-        if any(g is None for g in grads):
-            live = [i for i, g in enumerate(grads) if g is not None]
-            for i in live:
-                self.steps[i].add_(1.0)
-            self._fused_step([self.params[i] for i in live], [grads[i] for i in live],
-                             [self.exp_avgs[i] for i in live],
-                             [self.exp_avg_sqs[i] for i in live], [self.steps[i] for i in live])
-            return
+    def step(self, grads):
+        """One Adam step of every parameter with its gradient in ``grads`` (one per
+        parameter, in order: what ``MLP.backward`` or ``torch.autograd.grad`` gives)."""
         self._step_counts.add_(1.0)
-        self._fused_step(self.params, grads, self.exp_avgs, self.exp_avg_sqs, self.steps)
-
-    def _fused_step(self, params, grads, exp_avgs, exp_avg_sqs, steps):
-        if params:
-            torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, lr=self.lr,
-                               beta1=self.betas[0], beta2=self.betas[1], weight_decay=0.0,
-                               eps=self.eps, amsgrad=False, maximize=False)
+        torch._fused_adam_(self.params, list(grads), self.exp_avgs, self.exp_avg_sqs, [],
+                           self.steps, lr=self.lr, beta1=self.betas[0], beta2=self.betas[1],
+                           weight_decay=0.0, eps=self.eps, amsgrad=False, maximize=False)
 
     def state_dict(self):
         state = {i: {"step": step.clone(), "exp_avg": m.clone(), "exp_avg_sq": v.clone()}

@@ -136,10 +136,10 @@ def test_fused_adam_matches_torch_adam_and_shares_its_checkpoint_layout():
     rng = torch.Generator().manual_seed(1)
     for _ in range(20):
         x, y = torch.randn(16, 4, generator=rng), torch.randn(16, 2, generator=rng)
-        for net, optimizer in ((ours_net, ours), (torch_net, reference)):
-            optimizer.zero_grad()
-            (net(x) - y).pow(2).mean().backward()
-            optimizer.step()
+        ours.step(torch.autograd.grad((ours_net(x) - y).pow(2).mean(), ours.params))
+        reference.zero_grad()
+        (torch_net(x) - y).pow(2).mean().backward()
+        reference.step()
     for mine, theirs in zip(ours_net.parameters(), torch_net.parameters()):
         assert torch.equal(mine, theirs)
     loaded = FusedAdam(torch_net.parameters(), lr=1e-2)

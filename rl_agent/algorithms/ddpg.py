@@ -53,7 +53,7 @@ class Critic(nn.Module):
     def backward(self, kept, grad_q, parameters=True, action_grad=False):
         """∂L/∂θ^Q from ∂L/∂Q (``parameters``) and ∂L/∂a (``action_grad``)."""
         grads, grad_input = self.net.backward(kept, grad_q[:, None], parameters, action_grad)
-        return grads, grad_input[:, kept[0].shape[1] - self.act_size:] if action_grad else None
+        return grads, grad_input[:, -self.act_size:] if action_grad else None
 
 
 class DDPG(OffPolicyAgent):
