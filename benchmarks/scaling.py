@@ -84,17 +84,16 @@ def run_cell(algo, plants, args):
         update_time += result.update_time
         intrinsic_time += result.intrinsic_time
     wall = time.perf_counter() - start
-    collecting = sample_time      # the agents time update and intrinsic apart from it
-    env_time = env.seconds
+    env_time = env.seconds        # sample_time excludes update and intrinsic (their own timers)
     per_sample = 1e6 / samples
     return {
         "algo": algo, "config": CONFIGS[algo], "plants": plants, "epochs": epochs,
         "samples": samples, "episodes_per_update": config.get("episodes_per_update"),
-        "sampling_rate": round(common.rate(samples, collecting), 1),
-        "train_rate": round(common.rate(samples, collecting + update_time + intrinsic_time),
+        "sampling_rate": round(common.rate(samples, sample_time), 1),
+        "train_rate": round(common.rate(samples, sample_time + update_time + intrinsic_time),
                             1),
         "wall_rate": round(common.rate(samples, wall), 1),
-        "policy_us": round((collecting - env_time) * per_sample, 2),
+        "policy_us": round((sample_time - env_time) * per_sample, 2),
         "env_step_us": round(env_time * per_sample, 2),
         "update_us": round(update_time * per_sample, 2),
         "intrinsic_us": round(intrinsic_time * per_sample, 2),
