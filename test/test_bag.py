@@ -22,7 +22,7 @@ from rl_agent.recording.format import (BagError, BagMessage, parse_qos_profiles,
 from rl_agent.recording.reader import BagReader
 from rl_agent.recording.run_metadata import (read_run_metrics, run_metadata, write_epoch_fields,
                                              write_run_metadata)
-from rl_agent.recording.salvage import flushed_messages, recover
+from rl_agent.recording.salvage import RecordScan, flushed_messages, recover
 from rl_agent.recording.topics import TopicFilter, parse_topic_list, recorder_command
 from rl_agent.recording.writer import BagWriter
 from rl_agent.recording.replay_node import paced
@@ -387,6 +387,53 @@ def test_recover_skips_a_damaged_chunk_and_says_what_was_lost(tmp_path):
         with BagReader(out) as reader:
             assert [m.data for m in reader.messages()] == sent[:10] + sent[20:40]
             assert reader.damage() == []
+
+
+def test_a_damaged_first_chunk_keeps_the_definitions_and_the_later_chunks(tmp_path):
+    # the topics are defined outside any chunk too: damage to the chunk that also holds
+    # them (the first) loses its own messages only
+    source = str(tmp_path / "killed.mcap")
+    sent, ends = killed_writer_bag(source)
+    whole = bytearray(open(source, "rb").read())
+    first_chunk = whole.index(b"zstd") - 9 - 28
+    assert first_chunk < ends[0]
+    whole[first_chunk + CHUNK_DATA_OFFSET + 3] ^= 0xFF
+    path = tmp_path / "damaged_first.mcap"
+    path.write_bytes(whole)
+    assert [m.data for m in flushed_messages(str(path))] == sent[10:40]
+    out = str(tmp_path / "recovered.mcap")
+    report = recover(str(path), out)
+    assert (report.messages, report.topics, len(report.lost)) == (30, 1, 1), str(report)
+    assert (report.lost[0].messages, report.lost[0].first_time) == (10, 1000)
+    scan = RecordScan(out)
+    assert len(list(scan)) > 30 and scan.compression == "zstd"
+    with BagReader(out) as reader:
+        assert [m.data for m in reader.messages()] == sent[10:40]
+        assert run_metadata(reader.metadata)[1] == ("epoch",)
+
+
+def test_messages_whose_definition_was_lost_are_counted_as_lost(tmp_path):
+    # a bag written the old way (definitions only inside chunks), its first chunk damaged:
+    # the later chunks' messages have no channel, and the report says so
+    from mcap.writer import Writer
+    path = tmp_path / "old.mcap"
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        writer.start()
+        schema = writer.register_schema("std_msgs/msg/Float64", "ros2msg", b"float64 data")
+        channel = writer.register_channel("/x", "cdr", schema)
+        for i in range(30):
+            writer.add_message(channel, 1000 + i, pack_float64(float(i)), 1000 + i)
+            if i % 10 == 9:
+                writer.flush()
+    data = bytearray(path.read_bytes())
+    data[data.index(b"zstd") - 9 - 28 + CHUNK_DATA_OFFSET + 3] ^= 0xFF
+    path.write_bytes(data)
+    report = recover(str(path), str(tmp_path / "recovered.mcap"))
+    assert (report.messages, len(report.lost)) == (0, 2), str(report)
+    orphans = report.lost[1]
+    assert (orphans.messages, orphans.first_time, orphans.last_time) == (20, 1010, 1029)
+    assert "lost 20 messages" in str(report) and "definition was lost" in str(report)
 
 
 def test_a_damaged_complete_bag_is_refused_by_its_readers(tmp_path):

@@ -119,7 +119,10 @@ class RecordScan:
     iterating, :attr:`complete` says whether the data end was reached,
     :attr:`good_bytes` how many bytes were readable before the cut, :attr:`problem` what
     ended the scan (None when complete), :attr:`compression` the compression of the first
-    chunk ("none" if none)."""
+    chunk ("none" if none). A message whose channel is defined nowhere before it (the
+    definition was in a damaged chunk of a bag written before ``BagWriter`` also wrote
+    definitions outside chunks) is not yielded; :attr:`lost` ends with a span that counts
+    such messages."""
 
     def __init__(self, path):
         self.path = os.fspath(path)
@@ -132,6 +135,23 @@ class RecordScan:
         self.size = os.path.getsize(self.path)
 
     def __iter__(self):
+        orphans = []                    # (byte offset of its chunk, log time) per message
+        channels = set()
+        for record, pos in self._records():
+            if isinstance(record, Channel):
+                channels.add(record.id)
+            elif isinstance(record, Message) and record.channel_id not in channels:
+                orphans.append((pos, record.log_time))
+                continue
+            yield record
+        if orphans:
+            times = [time for _, time in orphans]
+            self.lost.append(LostSpan(orphans[0][0], orphans[-1][0],
+                                      "their channel's definition was lost",
+                                      len(orphans), min(times), max(times)))
+
+    def _records(self):
+        """(record, byte offset of it or of its chunk) in file order."""
         with open(self.path, "rb") as handle, \
                 mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ) as data:
             if data[:len(MCAP_MAGIC)] != MCAP_MAGIC:
@@ -157,7 +177,7 @@ class RecordScan:
                 if found is None:               # the writer was killed while writing it
                     self.problem = "it ends before its summary"
                     return
-                record, pos = found
+                record, start, pos = found[0], pos, found[1]
                 if isinstance(record, (DataEnd, Footer)):
                     self.complete = True
                     self.good_bytes = self.size
@@ -167,9 +187,10 @@ class RecordScan:
                     if first_chunk:
                         self.compression = record.compression or "none"
                         first_chunk = False
-                    yield from breakup_chunk(record, validate_crc=True)
+                    for inner in breakup_chunk(record, validate_crc=True):
+                        yield inner, start
                 elif record is not None:
-                    yield record
+                    yield record, start
 
 
 def flushed_messages(path):
@@ -180,7 +201,7 @@ def flushed_messages(path):
     for record in RecordScan(path):
         if isinstance(record, Channel):
             channels[record.id] = record.topic
-        elif isinstance(record, Message) and record.channel_id in channels:
+        elif isinstance(record, Message):
             messages.append(BagMessage(channels[record.channel_id], record.log_time,
                                        record.publish_time, record.data))
     return messages
@@ -207,6 +228,14 @@ class RecoveryReport:
         return f"{self.messages} messages on {self.topics} topics recovered; source {state}{lost}"
 
 
+def _copy_channel(writer, channel, schemas):
+    """Register ``channel`` (a source bag's record, its schema among ``schemas``) with
+    ``writer``; its new channel id."""
+    schema = schemas.get(channel.schema_id) or Schema(id=0, name="", encoding="", data=b"")
+    return writer.add_channel(channel.topic, schema.name, schema.encoding, schema.data,
+                              channel.message_encoding, channel.metadata)
+
+
 def recover(source, destination):
     """Rewrite the bag ``source`` (complete, or cut off by a kill or power loss) into a
     complete bag ``destination`` holding every message of its complete chunks, with its
@@ -224,28 +253,30 @@ def recover(source, destination):
     if os.path.exists(temporary):
         os.remove(temporary)
     writer = None
-    schemas, channels, metadata = {}, {}, []
+    schemas, definitions, channels, metadata = {}, {}, {}, []
     try:
         for record in records:
             if isinstance(record, Metadata):
                 if record.name != ROSBAG2_RECORD:
                     metadata.append(record)
-                continue
-            if writer is None:       # after the first chunk was read: its compression is known
-                writer = BagWriter(temporary, scan.compression, profile=header.profile,
-                                   flush_period=float("inf"), fsync=False)
-            if isinstance(record, Schema):
+            elif isinstance(record, Schema):
                 schemas[record.id] = record
             elif isinstance(record, Channel):
-                schema = schemas.get(record.schema_id) or Schema(0, "", "", b"")
-                channels[record.id] = writer.add_channel(
-                    record.topic, schema.name, schema.encoding, schema.data,
-                    record.message_encoding, record.metadata)
-            elif isinstance(record, Message) and record.channel_id in channels:
+                definitions.setdefault(record.id, record)        # MCAP repeats them
+            elif isinstance(record, Message):
+                if writer is None:   # a chunk was read: the source's compression is known
+                    writer = BagWriter(temporary, scan.compression, profile=header.profile,
+                                       flush_period=float("inf"), fsync=False)
+                if record.channel_id not in channels:
+                    channels[record.channel_id] = _copy_channel(
+                        writer, definitions[record.channel_id], schemas)
                 writer.write(channels[record.channel_id], record.data, record.log_time,
                              record.publish_time)
         if writer is None:
             writer = BagWriter(temporary, scan.compression, profile=header.profile, fsync=False)
+        for channel_id, definition in definitions.items():
+            if channel_id not in channels:                      # a topic without messages
+                channels[channel_id] = _copy_channel(writer, definition, schemas)
         for record in metadata:
             writer.add_metadata(record.name, record.metadata)
         writer.close()

@@ -9,6 +9,8 @@ import os
 import time
 from typing import Dict
 
+from mcap.data_stream import RecordBuilder
+from mcap.records import Channel, Schema
 from mcap.writer import CompressionType, Writer
 
 from rl_agent.recording.definitions import message_definition, type_hash
@@ -77,14 +79,26 @@ class BagWriter:
 
     def add_channel(self, topic, schema_name, schema_encoding, schema_data, message_encoding,
                     metadata):
-        """Register a channel with an explicit schema (e.g. one copied from another bag)."""
+        """Register a channel with an explicit schema (e.g. one copied from another bag).
+
+        The schema and channel records are also written outside any chunk, at once (MCAP
+        allows identical repeats): a damaged chunk never takes a topic's definition with
+        it, so ``salvage`` reads the later chunks' messages."""
         if topic in self.topics:
             raise BagError(f"topic {topic} is already in {self.path}")
+        self.flush()                  # the chunk so far ends before the definitions
+        definitions = RecordBuilder()
         key = (schema_name, schema_encoding, bytes(schema_data))
         if key not in self._schemas:
             self._schemas[key] = self._mcap.register_schema(*key)
+            Schema(id=self._schemas[key], name=schema_name, encoding=schema_encoding,
+                   data=key[2]).write(definitions)
         channel_id = self._mcap.register_channel(topic, message_encoding, self._schemas[key],
                                                  dict(metadata))
+        Channel(id=channel_id, topic=topic, message_encoding=message_encoding,
+                metadata=dict(metadata), schema_id=self._schemas[key]).write(definitions)
+        self._file.write(definitions.end())
+        self._file.flush()
         record = TopicRecord(topic, schema_name, channel_id, message_encoding,
                              parse_qos_profiles(metadata.get("offered_qos_profiles", "")),
                              metadata.get("topic_type_hash", ""))
