@@ -104,6 +104,7 @@ class SharingWatch:
     def __init__(self, node, namespace):
         self.node, self.namespace = node, namespace
         self.problem = None                 # the last one logged
+        self.refused_resets = 0             # resets refused since the plant started
 
     def check(self):
         problem = sharing_problem(self.node, self.namespace)
@@ -116,20 +117,50 @@ class SharingWatch:
             self.problem = problem
         return problem
 
+    def refusal(self):
+        """The answer to a reset while the plant is shared (``refused: <problem>``, counted
+        in :attr:`refused_resets`), or None: the reset may go ahead."""
+        problem = self.check()
+        if problem is None:
+            return None
+        self.refused_resets += 1
+        return f"{REFUSED} {problem}"
+
+    def stamp(self, message):
+        """A successful reset's answer with the plant's count of refused resets added
+        (``… refused_resets=<m>``): the agent compares it with the refusals it got itself,
+        so a foreign client's refused resets are reported by the agent too."""
+        return f"{message} {REFUSED_RESETS_FIELD}={self.refused_resets}"
+
 
 REFUSED = "refused:"     # how a plant's failed reset response starts when it is shared
+REFUSED_RESETS_FIELD = "refused_resets"   # a successful answer's count of refused resets
 # A realtime plant's reset may take long (the bridge calibrates, centres and waits for the
 # start: its longest reset fits in this); the agent waits this long for the answer.
 REALTIME_RESET_SEC = 120.0
 
 
+def _reset_field(response_message, name):
+    """The integer field ``name=<v>`` of a plant's successful reset answer, or None."""
+    for field in response_message.split():
+        if field.startswith(name + "="):
+            return int(field[len(name) + 1:])
+    return None
+
+
 def reset_tick(response_message):
     """The tick k of the first state of the episode a reset started, from the Trigger
-    response message ``episode=<n> tick=<k>`` of a plant."""
-    for field in response_message.split():
-        if field.startswith("tick="):
-            return int(field[5:])
-    raise ValueError(f"no tick in reset response {response_message!r}")
+    response message ``episode=<n> tick=<k> refused_resets=<m>`` of a plant."""
+    tick = _reset_field(response_message, "tick")
+    if tick is None:
+        raise ValueError(f"no tick in reset response {response_message!r}")
+    return tick
+
+
+def reset_refusals(response_message):
+    """The plant's count of refused resets m of its successful reset answer, or None for
+    a plant that does not give it."""
+    return _reset_field(response_message, REFUSED_RESETS_FIELD)
 
 
 # --- topic names --------------------------------------------------------------------------

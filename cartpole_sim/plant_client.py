@@ -73,6 +73,8 @@ class RemotePlants:
         self._inbox = [deque() for _ in self.namespaces]     # raw CDR as received
         self._pending = [[] for _ in self.namespaces]        # decoded new states
         self._last_tick = [-1] * self.num_envs
+        self._own_refusals = [0] * self.num_envs          # refused resets this node asked
+        self._foreign_refusals = [None] * self.num_envs   # a plant's others, at first look
         self._codec = contract.JointStateCdr()
         self._refusals = [RefusalCounter(topic_name(ns, contract.JOINT_STATES_TOPIC),
                                          node.get_logger().warning, then="skipped")
@@ -208,6 +210,7 @@ class RemotePlants:
         started = [i for i in responses if i not in restarted]
         for i in started:
             self._last_tick[i] = contract.reset_tick(responses[i].message) - 1
+            self._check_foreign_resets(i, responses[i].message)
         self._driving[indices] = True
         spin_while_waiting(self.executor, lambda: all(self._collect(i, 1) for i in started),
                            self.timeout)
@@ -227,7 +230,24 @@ class RemotePlants:
         self._lost[list(indices)] = False
         for i in indices:
             self._last_tick[i] = -1          # a new process counts its plant time afresh
+            self._foreign_refusals[i] = None     # and its refused resets
         self.node.get_logger().info(f"{self._names(indices)} back; going on")
+
+    def _check_foreign_resets(self, i, message):
+        """JobError when plant i refused resets that this node did not ask for since the
+        plant's first answer (DESIGN §3: a second reset client is refused by the plant, and
+        the agent says so too). What the plant refused before that is not this run's."""
+        refused = contract.reset_refusals(message)
+        if refused is None:                  # a plant that does not count them
+            return
+        foreign = refused - self._own_refusals[i]
+        if self._foreign_refusals[i] is None:
+            self._foreign_refusals[i] = foreign
+        elif foreign > self._foreign_refusals[i]:
+            raise JobError(
+                f"plant {self.namespaces[i]} refused {foreign - self._foreign_refusals[i]} "
+                "reset(s) from another client since this node's previous reset (its log "
+                "says what it found); a plant has exactly one commander")
 
     def _names(self, indices):
         """'plant /a' or 'plants /a, /b'."""
@@ -260,7 +280,10 @@ class RemotePlants:
                 now = time.monotonic()
                 if response.success:
                     responses[i] = response
-                elif response.message.startswith(contract.REFUSED) and now < deadline:
+                    continue
+                refused = response.message.startswith(contract.REFUSED)
+                self._own_refusals[i] += refused
+                if refused and now < deadline:
                     asking.append(i)
                 elif now < patience.get(i, math.inf):
                     if i not in patience:

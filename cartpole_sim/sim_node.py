@@ -168,10 +168,9 @@ class SimNode(Node):
 
     # -- reset ------------------------------------------------------------------------------
     def _on_reset(self, request, response):
-        problem = self._sharing.check()
-        if problem is not None:             # DESIGN §3: one commander, refused loudly
-            response.success = False
-            response.message = f"{contract.REFUSED} {problem}"
+        refusal = self._sharing.refusal()
+        if refusal is not None:             # DESIGN §3: one commander, refused loudly
+            response.success, response.message = False, refusal
             return response
         plant = self.plant
         state = plant.reset()
@@ -179,7 +178,7 @@ class SimNode(Node):
         self._pending_first_states.append((plant.ticks, state))
         self._first_state_timer.reset()
         response.success = True
-        response.message = f"episode={plant.episode} tick={plant.ticks}"
+        response.message = self._sharing.stamp(f"episode={plant.episode} tick={plant.ticks}")
         return response
 
     def _flush_first_states(self):

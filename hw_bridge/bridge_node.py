@@ -263,14 +263,16 @@ class BridgeNode(LifecycleNode):
         if loop is None or not self._active:
             response.success, response.message = False, "reset: the bridge is not active"
             return response
-        problem = self._sharing.check()
-        if problem is not None:
-            response.success, response.message = False, f"{contract.REFUSED} {problem}"
+        refusal = self._sharing.refusal()
+        if refusal is not None:
+            response.success, response.message = False, refusal
             return response
         start = self.values["initial_state"]
         self.get_logger().info(f"reset to {start}: calibrate (once per connection), "
                                "centre, wait for the start")
         response.success, response.message = loop.reset(start)
+        if response.success:
+            response.message = self._sharing.stamp(response.message)
         self.report("info" if response.success else "error", f"reset: {response.message}")
         return response
 

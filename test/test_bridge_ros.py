@@ -153,7 +153,7 @@ def test_safety_behaviours_through_the_bridge(ros_launch, ros_node, tmp_path):
     response = client.reset()
     assert response.success, response.message
     k = contract.reset_tick(response.message)
-    assert response.message == f"episode=1 tick={k}"
+    assert response.message == f"episode=1 tick={k} refused_resets=0"
     client.rt.spin_until(lambda: client.last_tick() >= k)
     (_, (x, theta, x_dot, _), volts), = [s for s in client.states if s[0] == k]
     assert abs(x) <= 0.0075 and abs(x_dot) <= 0.01 and volts == 0.0

@@ -161,10 +161,10 @@ def test_a_default_sim_is_reached_from_this_machine_only_and_the_opt_in_opens_it
     assert from_other_host["reset"][CLOSED] is None, from_other_host
     assert not any(n.startswith(CLOSED) for n in from_other_host["nodes"]), from_other_host
     assert open_state in from_other_host["topics"][OPEN], from_other_host
-    assert from_other_host["reset"][OPEN] == [True, "episode=1 tick=1"], from_other_host
+    assert from_other_host["reset"][OPEN] == [True, "episode=1 tick=1 refused_resets=0"], from_other_host
     # this machine, with Fast DDS's defaults (how the docs say to look from outside)
     assert closed_state in same_machine["topics"][CLOSED], same_machine
-    assert same_machine["reset"][CLOSED] == [True, "episode=1 tick=1"], same_machine
+    assert same_machine["reset"][CLOSED] == [True, "episode=1 tick=1 refused_resets=0"], same_machine
 
 
 def probe(namespaces):

@@ -298,10 +298,12 @@ def test_bad_commands_are_refused_and_the_node_keeps_running(ros_launch, ros_nod
     sim.wait_for_output(r"2 clients drive /cartpole/reset")
     rt.node.destroy_client(intruder)
     rt.spin_until(lambda: "one plant, one commander again" in sim.output())
-    # still alive, still exact, still answering resets
+    # still alive, still exact, still answering resets, counting the one it refused
     (tick, got, applied), = client.command(1.5)
     assert (tick, got, applied) == (k + 1, physics.cartpole_tick(*state, 1.5, params), 1.5)
-    client.reset()
+    answer = rt.call(client.reset_client, Trigger.Request())
+    assert answer.success and contract.reset_refusals(answer.message) == 1, answer.message
+    assert re.fullmatch(r"episode=\d+ tick=\d+ refused_resets=1", answer.message)
     assert sim.alive
     assert sim.output().count("publisher of std_msgs/msg/String") == 1
     assert "Traceback" not in sim.output()

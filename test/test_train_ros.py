@@ -264,9 +264,10 @@ def test_a_second_commander_stops_the_run(ros_launch, ros_node, tmp_path):
 
 class NaNPlant:
     """A lockstep plant in this process (``hold_steps`` states per command) whose
-    ``bad_after``-th command gives NaN states."""
+    ``bad_after``-th command gives NaN states, and which says it refused a reset of another
+    client after its ``foreign_reset_after``-th reset."""
 
-    def __init__(self, ros_node, namespace, bad_after):
+    def __init__(self, ros_node, namespace, bad_after, foreign_reset_after=math.inf):
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64
         from std_srvs.srv import Trigger
@@ -283,6 +284,7 @@ class NaNPlant:
                                  contract.COMMAND_QOS)
         node.create_service(Trigger, f"{namespace}/reset", self._on_reset)
         self.message, self.tick, self.commands, self.bad_after = JointState(), 0, 0, bad_after
+        self.resets, self.foreign_reset_after = 0, foreign_reset_after
         self.message.name = ["cart", "pole"]
         self.stamp = contract.stamp_from_tick
 
@@ -294,7 +296,10 @@ class NaNPlant:
         self.publisher.publish(self.message)
 
     def _on_reset(self, request, response):
-        response.success, response.message = True, f"episode=1 tick={self.tick + 1}"
+        self.resets += 1
+        refused = int(self.resets > self.foreign_reset_after)
+        response.success = True
+        response.message = f"episode=1 tick={self.tick + 1} refused_resets={refused}"
         self._publish(0.0)
         return response
 
@@ -302,6 +307,21 @@ class NaNPlant:
         self.commands += 1
         for _ in range(self.rt.node.get_parameter("hold_steps").value):
             self._publish(math.nan if self.commands == self.bad_after else 0.0)
+
+
+def test_a_reset_the_plant_refused_to_another_client_stops_the_run(
+        ros_launch, ros_node, tmp_path):
+    # DESIGN §3: the plant refuses a second client's reset (test_sim_node) and counts it in
+    # its next answer to its commander; the agent, which asked for none of them, says so
+    plant = NaNPlant(ros_node, "/shared_plant", bad_after=math.inf, foreign_reset_after=5)
+    train = _train(ros_launch, tmp_path / "r", plants="[/shared_plant]", epochs=1000)
+    plant.rt.spin_until(lambda: not train.alive, timeout=TRAIN_TIMEOUT)
+    assert train.returncode == 1, train.output()
+    assert train.stderr().strip().splitlines()[-1] == (
+        "train: error: plant /shared_plant refused 1 reset(s) from another client since this "
+        "node's previous reset (its log says what it found); a plant has exactly one "
+        "commander")
+    assert plant.resets == 6
 
 
 def test_a_non_finite_state_from_a_plant_stops_the_run_naming_it(
