@@ -25,19 +25,16 @@ from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 from cartpole_sim import contract, tasks
+from cartpole_sim.plant_isolation import SETTLE_SEC, Isolation
 from cartpole_sim.plant_parameters import PlantParameters, PlantTimeoutError, wait_for_plants
 from cartpole_sim.ros_common.names import normalise_namespace, topic_name
 from cartpole_sim.ros_common.params import ParameterError
 from cartpole_sim.ros_common.process import JobError
 from cartpole_sim.ros_common.refusals import MALFORMED_CDR, RefusalCounter, say_periodically
-from cartpole_sim.ros_common.waiting import spin_for, spin_until, spin_while_waiting
+from cartpole_sim.ros_common.waiting import spin_for, spin_while_waiting
 
 TRANSPORTS = ("ros", "local")      # plants over ROS, or the same number in-process
 SHARING_CHECK_PERIOD = 20           # commands between checks that each plant is alone
-# A killed process's endpoints stay in the ROS graph until its DDS participant lease ends
-# (Fast DDS: 20 s), e.g. a resumed run's own killed predecessor: at connect, a sharing
-# problem must outlive this before it is taken for a live second commander.
-SHARING_SETTLE_SEC = 30.0
 REFUSED_RESET_RETRY_SEC = 0.5       # between resets a plant refused as shared
 RESET_ATTEMPTS = 3                  # resets of a plant that does not answer, recovering it
 GONE_CHECK_SEC = 0.5                # waiting this long for states, look for a process gone
@@ -73,8 +70,7 @@ class RemotePlants:
         self._inbox = [deque() for _ in self.namespaces]     # raw CDR as received
         self._pending = [[] for _ in self.namespaces]        # decoded new states
         self._last_tick = [-1] * self.num_envs
-        self._own_refusals = [0] * self.num_envs          # refused resets this node asked
-        self._foreign_refusals = [None] * self.num_envs   # a plant's others, at first look
+        self._isolation = Isolation(node, executor, self.namespaces)
         self._codec = contract.JointStateCdr()
         self._refusals = [RefusalCounter(topic_name(ns, contract.JOINT_STATES_TOPIC),
                                          node.get_logger().warning, then="skipped")
@@ -105,38 +101,9 @@ class RemotePlants:
                             and subscription.get_publisher_count() > 0,
                             f"plant {ns}", self.timeout)
         self._parameters.connect()
-        self._settle_sharing()
+        self._isolation.settle(range(self.num_envs))
         self.mode, self._declared = self._parameters.read_mode()
         return self
-
-    def _settle_sharing(self, indices=None):
-        """Wait until every plant (of ``indices``) is alone (up to SHARING_SETTLE_SEC),
-        else JobError."""
-        found = []                      # the problems of the last look: (namespace, why)
-        namespaces = [self.namespaces[i] for i in (
-            range(self.num_envs) if indices is None else indices)]
-
-        def alone():
-            first_look = not found
-            found[:] = [(ns, why) for ns in namespaces
-                        for why in [contract.sharing_problem(self.node, ns)] if why]
-            if found and first_look:
-                self.node.get_logger().warning(
-                    f"plant {found[0][0]}: {found[0][1]}; waiting up to "
-                    f"{SHARING_SETTLE_SEC:g} s for it to go (a process killed moments ago "
-                    "stays in the ROS graph until its DDS lease ends)")
-            return not found
-
-        spin_until(self.executor, alone, SHARING_SETTLE_SEC, lambda: JobError(
-            f"plant {found[0][0]}: {found[0][1]} (for {SHARING_SETTLE_SEC:g} s)"))
-
-    def _check_alone(self, indices):
-        """JobError unless each plant is one plant with this node as its one commander
-        (DESIGN §3 isolation)."""
-        for i in indices:
-            problem = contract.sharing_problem(self.node, self.namespaces[i])
-            if problem is not None:
-                raise JobError(f"plant {self.namespaces[i]}: {problem}")
 
     def configure(self, initial_state, hold_steps, seed=None):
         """Set every plant's ``initial_state`` (the task's start); ``hold_steps`` (the action
@@ -210,7 +177,7 @@ class RemotePlants:
         started = [i for i in responses if i not in restarted]
         for i in started:
             self._last_tick[i] = contract.reset_tick(responses[i].message) - 1
-            self._check_foreign_resets(i, responses[i].message)
+            self._isolation.check_answer(i, responses[i].message)
         self._driving[indices] = True
         spin_while_waiting(self.executor, lambda: all(self._collect(i, 1) for i in started),
                            self.timeout)
@@ -220,34 +187,18 @@ class RemotePlants:
         """Plants ``indices`` were lost: wait up to ``timeout`` for each to answer its
         parameter service again (PlantTimeoutError naming only the silent ones), configure
         it again (a restarted sim has its defaults), and let a killed predecessor's
-        endpoints leave the ROS graph (up to SHARING_SETTLE_SEC)."""
+        endpoints leave the ROS graph (up to plant_isolation.SETTLE_SEC)."""
         self.node.get_logger().info(
             f"waiting up to {self.timeout:g} s for {self._names(indices)} to come back")
         for i in indices:
             self._recoveries[i] += 1
         self._configure(indices)
-        self._settle_sharing(indices)
+        self._isolation.settle(indices)
         self._lost[list(indices)] = False
         for i in indices:
             self._last_tick[i] = -1          # a new process counts its plant time afresh
-            self._foreign_refusals[i] = None     # and its refused resets
+            self._isolation.new_process(i)       # and its refused resets
         self.node.get_logger().info(f"{self._names(indices)} back; going on")
-
-    def _check_foreign_resets(self, i, message):
-        """JobError when plant i refused resets that this node did not ask for since the
-        plant's first answer (DESIGN §3: a second reset client is refused by the plant, and
-        the agent says so too). What the plant refused before that is not this run's."""
-        refused = contract.reset_refusals(message)
-        if refused is None:                  # a plant that does not count them
-            return
-        foreign = refused - self._own_refusals[i]
-        if self._foreign_refusals[i] is None:
-            self._foreign_refusals[i] = foreign
-        elif foreign > self._foreign_refusals[i]:
-            raise JobError(
-                f"plant {self.namespaces[i]} refused {foreign - self._foreign_refusals[i]} "
-                "reset(s) from another client since this node's previous reset (its log "
-                "says what it found); a plant has exactly one commander")
 
     def _names(self, indices):
         """'plant /a' or 'plants /a, /b'."""
@@ -258,16 +209,16 @@ class RemotePlants:
         """({i: successful reset response}, [plants that gave none in time]) of plants
         ``indices``, after checking that each is alone (JobError otherwise). A plant that
         refuses because it sees itself shared (``contract.REFUSED``) while this node sees
-        it alone is asked again for up to SHARING_SETTLE_SEC: its view of a killed
+        it alone is asked again for up to plant_isolation.SETTLE_SEC: its view of a killed
         process's endpoints may lag ours. A plant that fails its reset (a bridge whose
         link is down, reconnecting) is asked again until ``timeout`` has passed since its
         first failure, then JobError with its words."""
-        deadline = time.monotonic() + SHARING_SETTLE_SEC
+        deadline = time.monotonic() + SETTLE_SEC
         answer_within = (max(self.timeout, contract.REALTIME_RESET_SEC)
                          if self.mode == "realtime" else self.timeout)
         responses, asking, silent, patience = {}, list(indices), [], {}
         while asking:
-            self._check_alone(asking)
+            self._isolation.check(asking)
             futures = {i: self._reset_clients[i].call_async(Trigger.Request()) for i in asking}
             spin_while_waiting(self.executor, lambda: all(f.done() for f in futures.values()),
                                answer_within)
@@ -282,7 +233,8 @@ class RemotePlants:
                     responses[i] = response
                     continue
                 refused = response.message.startswith(contract.REFUSED)
-                self._own_refusals[i] += refused
+                if refused:
+                    self._isolation.refused(i)
                 if refused and now < deadline:
                     asking.append(i)
                 elif now < patience.get(i, math.inf):
@@ -347,7 +299,7 @@ class RemotePlants:
         for i in commanded:
             self._publishers[i].publish(contract.pack_float64(float(voltage[i])))
         if self._commands % SHARING_CHECK_PERIOD == 0:     # while the plants tick
-            self._check_alone(commanded)
+            self._isolation.check(commanded)
         answered = self._gather(commanded, ticks)
         trajectory = np.repeat(self.state[None], ticks + 1, axis=0)
         for i in answered:

@@ -13,9 +13,6 @@ answered with an error the agent reports, and counted (one log line a second at 
 the counts by reason: cartpole_sim.ros_common.refusals), as are samples that are no
 message of the topic's type; the node keeps running.
 """
-import io
-from collections import OrderedDict
-
 import torch
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
@@ -26,7 +23,8 @@ from cartpole_sim.ros_common.params import (THREADS_MAX, ParameterError, ParamSp
 from cartpole_sim.ros_common.process import run_node
 from cartpole_sim.ros_common.refusals import RefusalCounter, counted_subscription, say_periodically
 from intrinsic_reward import protocol
-from intrinsic_reward.methods import METHODS, IntrinsicRewarder
+from intrinsic_reward.methods import METHODS
+from intrinsic_reward.runs import RunModels
 
 PARAMETERS = (
     ParamSpec("method", "prediction_error", str, choices=METHODS, read_only=True),
@@ -35,7 +33,6 @@ PARAMETERS = (
     ParamSpec("threads", 1, int, minimum=1, maximum=THREADS_MAX, read_only=True,
               description="torch threads (at most this machine's CPUs)"),
 )
-MAX_RUNS = 32          # models kept at once, one per agent run; the least recently used goes
 
 
 class IntrinsicRewardNode(Node):
@@ -48,8 +45,7 @@ class IntrinsicRewardNode(Node):
             raise ParameterError(f"invalid value for parameter 'agent': {error}") \
                 from None
         torch.set_num_threads(self.params["threads"])
-        self.models = OrderedDict()     # run id -> (model key, IntrinsicRewarder)
-        self.pending = {}               # run id -> state a model of that run starts from
+        self.runs = RunModels(self.params["method"])
         self.publisher = self.create_publisher(
             Float64MultiArray, topic_name(agent, protocol.REWARDS_TOPIC),
             protocol.QUEUE_DEPTH)
@@ -72,7 +68,7 @@ class IntrinsicRewardNode(Node):
             if batch["method"] != self.params["method"]:
                 raise protocol.ProtocolError(f"this node computes {self.params['method']}, the "
                                              f"batch asks for {batch['method']}", "method")
-            rewarder = self.model(batch)
+            rewarder = self.runs.model(batch)
             scale = batch["scale"] if batch["scale"] >= 0 else self.params["scale"]
             r_im, r_aug = rewarder(batch["obs"], batch["actions"], batch["next_obs"],
                                    batch["r_ex"], scale)
@@ -84,33 +80,6 @@ class IntrinsicRewardNode(Node):
                 error.reason, f"batch {batch_id} of run {run_id}: {error}")
             self.publisher.publish(protocol.pack_error(batch_id, run_id, str(error)))
 
-    def model(self, batch):
-        """The model of the batch's run: made on its first batch (from a state given by a
-        ``set`` request, if any); ProtocolError when the batch does not fit it."""
-        run = batch["run_id"]
-        key = (batch["obs"].shape[1], batch["actions"].shape[1], batch["seed"],
-               batch["normalise"])
-        if run in self.models:
-            self.models.move_to_end(run)
-            model_key, rewarder = self.models[run]
-            if model_key != key:
-                raise protocol.ProtocolError(
-                    f"run {run}: the batch's sizes, seed or normalisation differ from its "
-                    "model's", "model")
-            return rewarder
-        rewarder = IntrinsicRewarder(self.params["method"], key[0], key[1], seed=key[2],
-                                     normalise=key[3])
-        if run in self.pending:
-            try:
-                rewarder.load_state_dict(self.pending.pop(run))
-            except (KeyError, ValueError, RuntimeError, TypeError) as error:
-                raise protocol.ProtocolError(f"run {run}: its saved state does not fit "
-                                             f"the model ({error})", "model") from None
-        self.models[run] = (key, rewarder)
-        while len(self.models) > MAX_RUNS:
-            self.models.popitem(last=False)
-        return rewarder
-
     def on_state(self, msg):
         """``get``: the run's model state (or its pending one; empty without either);
         ``set``: the state the run's model starts from (its next batch makes it)."""
@@ -121,22 +90,9 @@ class IntrinsicRewardNode(Node):
             return
         try:
             if kind == "get":
-                state = self.models[run][1].state_dict() if run in self.models \
-                    else self.pending.get(run)
-                buffer = io.BytesIO()
-                if state is not None:
-                    torch.save(state, buffer)
-                reply = protocol.pack_state_reply(run, request, buffer.getvalue())
+                reply = protocol.pack_state_reply(run, request, self.runs.get(run))
             else:
-                try:
-                    state = torch.load(io.BytesIO(payload), weights_only=True)
-                except Exception as error:  # a torn or foreign payload: say why
-                    raise protocol.ProtocolError(f"unreadable state ({error})",
-                                                 "state") from None
-                self.models.pop(run, None)
-                self.pending[run] = state
-                while len(self.pending) > MAX_RUNS:
-                    self.pending.pop(next(iter(self.pending)))
+                self.runs.set(run, payload)
                 reply = protocol.pack_state_reply(run, request)
         except protocol.ProtocolError as error:
             self.refusals[protocol.STATE_TOPIC].refuse(error.reason, f"{kind} of run {run}: "

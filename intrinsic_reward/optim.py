@@ -47,5 +47,9 @@ class FusedAdam:
             for tensor, key in zip(tensors, ("step", "exp_avg", "exp_avg_sq")):
                 if saved is None:        # never stepped
                     tensor.zero_()
+                elif torch.as_tensor(saved[key]).shape != tensor.shape:
+                    raise ValueError(f"optimizer state {i} {key} has shape "
+                                     f"{tuple(torch.as_tensor(saved[key]).shape)}, its "
+                                     f"parameter's is {tuple(tensor.shape)}")
                 else:
                     tensor.copy_(saved[key])

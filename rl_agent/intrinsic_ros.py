@@ -19,6 +19,7 @@ from cartpole_sim.ros_common.refusals import RefusalCounter, counted_subscriptio
 from cartpole_sim.ros_common.waiting import spin_until
 from intrinsic_reward import protocol
 from rl_agent.intrinsic import ScheduledSource
+from rl_agent.recording.format import first_line
 
 
 class RosIntrinsic(ScheduledSource):
@@ -101,7 +102,17 @@ class RosIntrinsic(ScheduledSource):
     def state_dict(self):
         """The node's model of this run ({} before its first batch)."""
         payload = self._state_request("get")
-        return torch.load(io.BytesIO(payload), weights_only=True) if payload else {}
+        if not payload:
+            return {}
+        try:
+            state = torch.load(io.BytesIO(payload), weights_only=True)
+        except Exception as error:  # noqa: BLE001 - a torn or foreign payload: say why
+            raise JobError("intrinsic reward node sent an unreadable model state "
+                           f"({first_line(error)})") from None
+        if not isinstance(state, dict):
+            raise JobError(f"intrinsic reward node sent a {type(state).__name__} as the "
+                           "model state, not a state dict")
+        return state
 
     def load_state_dict(self, state):
         """The node's model of this run starts from ``state`` (a resumed run)."""

@@ -318,6 +318,81 @@ def test_the_im_node_refuses_and_counts_bad_batches_and_goes_on(ros_launch, ros_
     assert node.alive and "Traceback" not in node.output()
 
 
+def test_the_im_node_refuses_bad_model_states_and_keeps_a_live_runs_model(
+        ros_launch, ros_node):
+    import io
+
+    import torch
+    from intrinsic_reward.runs import MAX_RUNS
+    node = ros_launch("intrinsic_reward", "node", label="im")
+    node.wait_for_output("ready:")
+    client = ros_node("bad_states", namespace="/train")
+    answers, replies = [], []
+    publisher = client.node.create_publisher(Float64MultiArray, "/train/transitions", 100)
+    client.node.create_subscription(Float64MultiArray, "/train/rewards", answers.append, 100)
+    states = client.node.create_publisher(UInt8MultiArray, "/train/intrinsic_state", 100)
+    client.node.create_subscription(UInt8MultiArray, "/train/intrinsic_state_reply",
+                                    replies.append, 100)
+    client.wait_for_subscribers(publisher)
+    client.wait_for_subscribers(states)
+    client.wait_for_publishers("/train/rewards")
+    client.wait_for_publishers("/train/intrinsic_state_reply")
+
+    def answer_to(batch):
+        publisher.publish(batch)
+        ids = protocol.rewards_ids(batch)
+        return client.spin_until(lambda: next((a for a in answers if protocol.rewards_ids(a)
+                                               == ids), None), message=f"the answer {ids}")
+
+    def set_state(run, request, payload):
+        states.publish(protocol.pack_state_request("set", run, request, payload))
+        reply = client.spin_until(lambda: next((r for r in replies if protocol.state_reply_ids(r)
+                                                == (run, request)), None), message="a reply")
+        with pytest.raises(protocol.ProtocolError) as error:
+            protocol.unpack_state_reply(reply)
+        return str(error.value)
+
+    def saved(value):
+        buffer = io.BytesIO()
+        torch.save(value, buffer)
+        return buffer.getvalue()
+
+    reference = IntrinsicRewarder("prediction_error", 4, 1, seed=3)
+
+    def expected(batch):
+        unpacked = protocol.unpack_transitions(batch)
+        return reference(unpacked["obs"], unpacked["actions"], unpacked["next_obs"],
+                         unpacked["r_ex"], 0.5)[0]
+
+    live = _transitions(0, obs_size=4, rows=8)
+    np.testing.assert_array_equal(protocol.unpack_rewards(answer_to(live), 8)[1], expected(live))
+    # a set of the live run, a tensor, garbage: refused with a reason, nothing changes
+    assert "has a model already" in set_state(RUN, 0, saved(reference.state_dict()))
+    assert "not a model's state dict" in set_state(RUN + 1, 1, saved(torch.zeros(3)))
+    assert "unreadable state" in set_state(RUN + 2, 2, b"\x00garbage")
+    # a state dict of other shapes: the run's first batch is answered with an error
+    other = IntrinsicRewarder("prediction_error", 2, 1, seed=3)
+    states.publish(protocol.pack_state_request("set", RUN + 3, 3, saved(other.state_dict())))
+    client.spin_until(lambda: any(protocol.state_reply_ids(r) == (RUN + 3, 3) for r in replies),
+                      message="the set's reply")
+    with pytest.raises(protocol.ProtocolError, match="does not fit the model"):
+        protocol.unpack_rewards(answer_to(_transitions(1, obs_size=4, rows=8, run=RUN + 3)), 8)
+    # a flood of foreign run ids: those past the node's capacity are refused, the live run
+    # keeps its model (its next batch gets what one model that learnt both batches gives)
+    capacity = 0
+    for k in range(MAX_RUNS + 8):
+        try:
+            protocol.unpack_rewards(answer_to(_transitions(2, run=10_000 + k)), 1)
+        except protocol.ProtocolError as error:
+            assert "a new run waits until one is idle" in str(error), error
+            capacity += 1
+    assert capacity == 9                     # the live run and 31 foreign ones fit
+    second = _transitions(3, obs_size=4, rows=8)
+    np.testing.assert_array_equal(protocol.unpack_rewards(answer_to(second), 8)[1],
+                                  expected(second))
+    assert node.alive and "Traceback" not in node.output()
+
+
 class FakeImNode:
     """An IM node of the test that answers each batch with ``answer(batch) -> [msgs]``."""
 

@@ -172,3 +172,88 @@ def test_written_out_loss_gradients_equal_autograd(method_class, autograd_loss):
         written.insert(0, log_std_gradient)
     for ours, theirs in zip(written, expected, strict=True):
         torch.testing.assert_close(ours, theirs, rtol=1e-5, atol=1e-7)
+
+
+# --- one model per agent run (the IM node's table, intrinsic_reward.runs) -------------------
+
+def _run_batch(run, rows=6, obs_size=4, seed=3):
+    rng = np.random.default_rng(run)
+    return {"run_id": run, "obs": rng.normal(size=(rows, obs_size)),
+            "actions": rng.normal(size=(rows, 1)), "next_obs": rng.normal(size=(rows, obs_size)),
+            "r_ex": rng.normal(size=rows), "seed": seed, "normalise": False}
+
+
+def _rewards(rewarder, batch):
+    return rewarder(batch["obs"], batch["actions"], batch["next_obs"], batch["r_ex"], 0.5)
+
+
+def test_a_flood_of_foreign_runs_never_drops_a_live_runs_model():
+    from intrinsic_reward.protocol import ProtocolError
+    from intrinsic_reward.runs import RunModels
+    now = [0.0]
+    runs = RunModels("prediction_error", max_runs=4, idle_sec=600.0, clock=lambda: now[0])
+    live = runs.model(_run_batch(1))
+    reference = IntrinsicRewarder("prediction_error", 4, 1, seed=3)
+    batch = _run_batch(1)
+    np.testing.assert_array_equal(_rewards(live, batch)[0], _rewards(reference, batch)[0])
+    refused = 0
+    for foreign in range(100, 140):                 # 40 foreign run ids
+        now[0] += 1.0
+        try:
+            runs.model(_run_batch(foreign))
+        except ProtocolError as error:
+            assert error.reason == "capacity" and "serves 4 runs" in str(error)
+            refused += 1
+    assert refused == 37                            # 3 fit beside the live run
+    assert runs.model(_run_batch(1)) is live        # the same model, still learning
+    np.testing.assert_array_equal(_rewards(live, batch)[0], _rewards(reference, batch)[0])
+    # a run idle for IDLE_SEC makes room: the least recently used goes, not the live one
+    now[0] += 600.0
+    runs.model(_run_batch(1))
+    runs.model(_run_batch(200))
+    assert list(runs.models) == [101, 102, 1, 200]   # 100, the oldest, made room
+
+
+def test_a_state_is_set_only_before_a_runs_first_batch_and_only_if_it_fits():
+    import io
+    from intrinsic_reward.protocol import ProtocolError
+    from intrinsic_reward.runs import RunModels
+
+    def payload(value):
+        buffer = io.BytesIO()
+        torch.save(value, buffer)
+        return buffer.getvalue()
+
+    runs = RunModels("prediction_error")
+    live = runs.model(_run_batch(1))
+    trained = runs.get(1)
+    for run, data, why in (
+            (1, trained, "has a model already"),            # a foreign set of a live run
+            (2, payload(torch.zeros(3)), "a Tensor, not a model's state dict"),
+            (3, b"\x00garbage", "unreadable state")):
+        with pytest.raises(ProtocolError, match=why):
+            runs.set(run, data)
+    assert runs.models[1][1] is live and 2 not in runs.pending
+    # a dict of another model's shapes: refused at the run's first batch, nothing kept
+    other = IntrinsicRewarder("prediction_error", 2, 1, seed=3)
+    _rewards(other, _run_batch(4, obs_size=2))
+    runs.set(4, payload(other.state_dict()))
+    with pytest.raises(ProtocolError, match="its saved state does not fit the model"):
+        runs.model(_run_batch(4))
+    assert 4 not in runs.models
+    # a fitting state: the model of a resumed run starts from it
+    runs.set(5, trained)
+    resumed, original = runs.model(_run_batch(5)), runs.model(_run_batch(1))
+    batch = _run_batch(6)
+    np.testing.assert_array_equal(_rewards(resumed, batch)[0], _rewards(original, batch)[0])
+
+
+def test_fused_adam_refuses_a_state_of_other_shapes():
+    from intrinsic_reward.optim import FusedAdam
+    parameter = torch.zeros(3, requires_grad=True)
+    optimiser = FusedAdam([parameter], lr=0.1)
+    optimiser.step([torch.ones(3)])
+    state = optimiser.state_dict()
+    state["state"][0]["exp_avg"] = torch.zeros(())        # broadcastable, but not its shape
+    with pytest.raises(ValueError, match=r"exp_avg has shape \(\), its parameter's is \(3,\)"):
+        FusedAdam([torch.zeros(3)], lr=0.1).load_state_dict(state)

@@ -156,15 +156,16 @@ def test_a_default_sim_is_reached_from_this_machine_only_and_the_opt_in_opens_it
                 process.kill()
                 process.wait()
     closed_state, open_state = (f"{ns}/joint_states" for ns in (CLOSED, OPEN))
+    answered = [True, "episode=1 tick=1 refused_resets=0"]
     # another host: the default sim stays unseen, 10 s past the opted-in one's answer
     assert from_other_host["topics"][CLOSED] == [], from_other_host
     assert from_other_host["reset"][CLOSED] is None, from_other_host
     assert not any(n.startswith(CLOSED) for n in from_other_host["nodes"]), from_other_host
     assert open_state in from_other_host["topics"][OPEN], from_other_host
-    assert from_other_host["reset"][OPEN] == [True, "episode=1 tick=1 refused_resets=0"], from_other_host
+    assert from_other_host["reset"][OPEN] == answered, from_other_host
     # this machine, with Fast DDS's defaults (how the docs say to look from outside)
     assert closed_state in same_machine["topics"][CLOSED], same_machine
-    assert same_machine["reset"][CLOSED] == [True, "episode=1 tick=1 refused_resets=0"], same_machine
+    assert same_machine["reset"][CLOSED] == answered, same_machine
 
 
 def probe(namespaces):
