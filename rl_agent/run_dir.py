@@ -8,11 +8,12 @@
 <out>/run.lock              held (flock) by the one process writing the run
 ```
 The checkpoint is the commit point of an epoch: it is written (atomically: temporary
-file, fsync, rename) with the epoch's metrics row inside, then the row is appended to
-metrics.jsonl. A kill at any moment leaves at most one row missing, which
-:meth:`RunDir.repair_metrics` restores from the checkpoint on resume; a row past the
-checkpoint (an older version's order) is dropped; a damaged line is moved aside and
-reported, never a reason to drop the rows after it. The lock is the kernel's (flock):
+file, fsync, rename) with every metrics row so far inside (``rows``, epochs 1…k), then
+the epoch's row is appended to metrics.jsonl. A kill at any moment leaves at most one
+row missing, which :meth:`RunDir.repair_metrics` restores from the checkpoint on resume;
+a row past the checkpoint (an older version's order) is dropped; a damaged line is moved
+aside and reported, never a reason to drop the rows after it, and its row is restored
+from the checkpoint too. The lock is the kernel's (flock):
 a process that dies releases it, so a lock file left behind never blocks.
 
 Every file is checked as it is read (truncated, bit-flipped or hand-edited files): a
@@ -41,8 +42,9 @@ IDENTITY_KEYS = ("algo", "task", "config", "seed", "intrinsic")   # what makes t
 # those it needs)
 DESCRIPTION_TYPES = {"algo": str, "task": str, "config": dict, "seed": int, "transport": str,
                      "plants": list, "model": str, "fields": list, "intrinsic": dict}
-# checkpoint.pt: the keys every checkpoint has; "row" (the epoch's metrics row) and
-# "env_random_state" (the in-process plants' generator states) may be None or absent
+# checkpoint.pt: the keys every checkpoint has; "rows" (the metrics rows of epochs 1…k;
+# older versions kept only epoch k's, as "row") and "env_random_state" (the in-process
+# plants' generator states) may be None or absent
 CHECKPOINT_TYPES = {"agent": dict, "epoch": int, "total_samples": int, "wall_time": float}
 KIND_NAMES = {str: "a string", int: "a whole number", float: "a number", dict: "a mapping",
               list: "a list"}
@@ -218,18 +220,20 @@ class RunDir:
         return [(number, _read_row(line)[0], line.rstrip("\n"))
                 for number, line in enumerate(lines, start=1) if line.strip()]
 
-    def repair_metrics(self, epochs, last_row=None):
+    def repair_metrics(self, epochs, saved_rows=()):
         """Make metrics.jsonl hold exactly the rows of epochs 1…``epochs`` (those the
         checkpoint holds): rows past it are dropped, a later duplicate of an epoch wins,
-        ``last_row`` (the checkpoint's own row of epoch ``epochs``) fills in when the kill
-        came before its append, damaged lines go to metrics.damaged.jsonl. Returns
-        (damaged lines moved aside, epochs still without a row)."""
+        ``saved_rows`` (the checkpoint's, :func:`checkpoint_rows`) fill in the epochs
+        without a readable row (the kill came before the append, a line was damaged),
+        damaged lines go to metrics.damaged.jsonl. Returns (damaged lines moved aside,
+        epochs still without a row)."""
         scanned = self._scan_metrics()
         damaged = [text for _, row, text in scanned if row is None]
         by_epoch = {row["epoch"]: row for _, row, _ in scanned
                     if row is not None and 1 <= row["epoch"] <= epochs}
-        if last_row is not None and epochs >= 1 and epochs not in by_epoch:
-            by_epoch[epochs] = last_row
+        for row in saved_rows:
+            if row["epoch"] <= epochs:
+                by_epoch.setdefault(row["epoch"], row)
         if damaged:
             with open(self.damaged_file, "a", encoding="utf-8") as handle:
                 handle.write("".join(line + "\n" for line in damaged))
@@ -387,9 +391,9 @@ def checkpoint_problem(state, like=None):
                    else _type_problem(repr(key), state[key], kind))
         if problem:
             return problem
-    row = state.get("row")
-    if row is not None and (_metrics_row_problem(row) or row["epoch"] != state["epoch"]):
-        return f"'row' is not the metrics row of epoch {state['epoch']}"
+    problem = _rows_problem(state)
+    if problem is not None:
+        return problem
     problem = _generator_problem(state.get("env_random_state"))
     if problem is not None:
         return problem
@@ -398,6 +402,30 @@ def checkpoint_problem(state, like=None):
     except NonFiniteError as error:
         return str(error)
     return None if like is None else _like_problem(state["agent"], like, "agent")
+
+
+def checkpoint_rows(state):
+    """The metrics rows a checkpoint holds (``rows``; an older version's ``row``), [] if
+    none."""
+    if state.get("rows") is not None:
+        return state["rows"]
+    return [] if state.get("row") is None else [state["row"]]
+
+
+def _rows_problem(state):
+    """Why the checkpoint's metrics rows are not rows of epochs rising to its own, or
+    None."""
+    rows = checkpoint_rows(state)
+    if not isinstance(rows, list):
+        return f"'rows' is {_shown(rows)}, not a list"
+    for row in rows:
+        problem = _metrics_row_problem(row)
+        if problem is not None:
+            return f"a metrics row of it is not one ({problem})"
+    epochs = [row["epoch"] for row in rows]
+    if epochs and (epochs[-1] != state["epoch"] or epochs != sorted(set(epochs))):
+        return f"its metrics rows are not of epochs rising to {state['epoch']}"
+    return None
 
 
 def _generator_problem(states):

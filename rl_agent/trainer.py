@@ -14,7 +14,7 @@ from rl_agent.algorithms.rollout import collect_episodes
 from rl_agent.finite import NonFiniteError, require_finite_state, require_finite_statistics
 from rl_agent.intrinsic import IntrinsicSource
 from rl_agent.metrics import epoch_row
-from rl_agent.run_dir import RunDirError, checkpoint_problem
+from rl_agent.run_dir import RunDirError, checkpoint_problem, checkpoint_rows
 
 
 @dataclass
@@ -95,12 +95,13 @@ class Trainer:
         self.epoch = 0
         self.total_samples = 0
         self.wall_time = 0.0
+        self.history = []       # the metrics rows of the epochs so far (in the checkpoint)
 
     def resume(self):
         """Load the run directory's checkpoint, if any; returns the epoch to start at."""
         state = self.run_dir.load_checkpoint()
         if state is None:
-            self._repair_metrics(0, None)      # rows a killed first epoch may have left
+            self._repair_metrics(0, [])        # rows a killed first epoch may have left
             return 0
         misfit = checkpoint_problem(state, like=self.agent.state_dict())
         if misfit is not None:                 # another version's or config's networks
@@ -119,13 +120,14 @@ class Trainer:
         self.solved = state.get("solved")
         if state.get("env_random_state") is not None:
             self.env.set_random_state(state["env_random_state"])
-        self._repair_metrics(self.epoch, state.get("row"))
+        self._repair_metrics(self.epoch, checkpoint_rows(state))
+        self.history = self.run_dir.read_metrics()
         self.progress(f"resuming {self.run_dir.path} after epoch {self.epoch} "
                       f"({self.total_samples} samples)")
         return self.epoch
 
-    def _repair_metrics(self, epochs, last_row):
-        damaged, missing = self.run_dir.repair_metrics(epochs, last_row)
+    def _repair_metrics(self, epochs, saved_rows):
+        damaged, missing = self.run_dir.repair_metrics(epochs, saved_rows)
         if damaged:
             self.progress(f"{self.run_dir.metrics_file}: {damaged} damaged line(s) kept aside "
                           f"in {self.run_dir.damaged_file}")
@@ -134,16 +136,20 @@ class Trainer:
                           f"{', '.join(map(str, missing))} (their lines were damaged)")
 
     def checkpoint(self, row):
-        """Commit the epoch: the state with its metrics ``row`` (restored from here if a
-        kill comes before the row reaches metrics.jsonl). A non-finite number in either
+        """Commit the epoch: the state with every metrics row so far, ``row`` the last
+        (restored from here when a kill comes before a row reaches metrics.jsonl or a
+        line of it is damaged). A non-finite number in either
         is a NonFiniteError before the last good checkpoint is replaced."""
         state = self.agent.state_dict()
         require_finite_statistics("its metrics", row)
         require_finite_state("the agent's state", state)
+        history = self.history + [row]
         self.run_dir.save_checkpoint({
             "agent": state, "epoch": self.epoch,
             "total_samples": self.total_samples, "wall_time": self.wall_time,
-            "env_random_state": self.env.random_state(), "row": row, "solved": self.solved})
+            "env_random_state": self.env.random_state(), "rows": history,
+            "solved": self.solved})
+        self.history = history
 
     def run(self):
         """Train to ``epochs``; returns the metrics rows of this session."""

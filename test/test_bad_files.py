@@ -202,8 +202,10 @@ def _checkpoint_edits(state):
         ("weight nan", edited(lambda s: s["agent"]["policy"][weight].fill_(float("nan")))),
         ("weight a list", edited(lambda s: s["agent"]["policy"].update({weight: [0.0]}))),
         ("generator a float", edited(lambda s: s["agent"].update(generator=torch.zeros(3)))),
-        ("row of another epoch", edited(lambda s: s["row"].update(epoch=1))),
-        ("row with a string", edited(lambda s: s["row"].update(return_mean="high"))),
+        ("row of another epoch", edited(lambda s: s["rows"][-1].update(epoch=1))),
+        ("row with a string", edited(lambda s: s["rows"][0].update(return_mean="high"))),
+        ("rows a dict", edited(lambda s: s.update(rows={"epoch": 2}))),
+        ("rows out of order", edited(lambda s: s["rows"].reverse())),
         ("random state a string", edited(lambda s: s.update(env_random_state="x"))),
         ("random state of another generator", edited(lambda s: s.update(
             env_random_state=[{"bit_generator": "MT19937", "state": {}}]))),
@@ -271,8 +273,14 @@ def test_damaged_run_files_are_read_or_refused_in_one_line(pristine, tmp_path):
     for name in ("checkpoint.pt", "run.json"):    # cut short, it never passes for whole
         assert COUNTS[name]["cut refused"] == COUNTS[name]["cut"]
     assert COUNTS["metrics.jsonl"]["cut resume refused"] == 0    # what a kill leaves resumes
-    assert harmless_edits == {"run.json": ["no transport", "no plants", "no model", "no fields"],
-                              "metrics.jsonl": ["blank lines"]}  # keys nobody reads
+    assert harmless_edits["run.json"] == ["no transport", "no plants", "no model",
+                                          "no fields"]          # keys nobody reads
+    # resume restores every damaged or lost metrics row from the checkpoint (which holds
+    # them all), so report reads the run whole after it; a row that is readable but lacks
+    # a field stays what it is, and report refuses it
+    metrics_edits = [edit for edit, _ in edits["metrics.jsonl"]]
+    assert harmless_edits["metrics.jsonl"] == [e for e in metrics_edits if e != "line 4"]
+    assert set(harmless_edits) == {"run.json", "metrics.jsonl"}
 
 
 @pytest.mark.parametrize("edit", TRAINER_GAPS)

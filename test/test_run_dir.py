@@ -66,6 +66,26 @@ def test_a_damaged_line_is_kept_aside_and_later_rows_survive(tmp_path):
     assert run.damaged_lines() == []
 
 
+def test_a_damaged_line_is_restored_from_the_checkpoint(tmp_path):
+    # the trainer's checkpoint holds every row: a run whose line 2 was damaged resumes
+    # with all its rows, and is whole for report and experiment again
+    path = str(tmp_path / "run")
+    whole = _trainer(path, 3).run()
+    run = RunDir(path)
+    lines = open(run.metrics_file, encoding="utf-8").read().splitlines()
+    lines[1] = lines[1][:30] + "\x00" + lines[1][31:]
+    open(run.metrics_file, "w", encoding="utf-8").write("\n".join(lines) + "\n")
+    assert run.metrics_problem() is not None
+    said = []
+    trainer = _trainer(path, 4)
+    trainer.progress = said.append
+    trainer.run()
+    assert [r["epoch"] for r in run.read_metrics()] == [1, 2, 3, 4]
+    assert run.read_metrics()[:3] == whole and run.metrics_problem() is None
+    assert any("1 damaged line(s) kept aside" in line for line in said), said
+    assert not any("no row for epoch" in line for line in said), said
+
+
 def test_a_row_without_its_checkpoint_is_dropped_and_a_missing_last_row_restored(tmp_path):
     run = RunDir(str(tmp_path / "run"))
     os.makedirs(run.path)
@@ -73,7 +93,7 @@ def test_a_row_without_its_checkpoint_is_dropped_and_a_missing_last_row_restored
     assert run.repair_metrics(0) == (0, [])
     assert run.read_metrics() == []
     run.append_metrics(_row(1))
-    assert run.repair_metrics(2, last_row=_row(2)) == (0, [])    # killed before appending 2
+    assert run.repair_metrics(2, [_row(1), _row(2)]) == (0, [])  # killed before appending 2
     assert [r["epoch"] for r in run.read_metrics()] == [1, 2]
 
 
