@@ -1,4 +1,5 @@
-"""One intrinsic model per agent run, as the IM node keeps them (ROS-free).
+"""One intrinsic model per agent run, as the IM node keeps them (no node: its refusals
+are the protocol's, ``protocol.ProtocolError``).
 
 A run's model is made on its first batch, from the state a ``set`` gave it if any (a
 resumed run), and answers every later batch of that run id; nothing another run sends

@@ -24,7 +24,8 @@ from rl_agent import config as configs
 from rl_agent.algorithms.registry import ALGORITHM_CLASSES
 from rl_agent.algorithms.rollout import collect_episodes
 from rl_agent.recording.format import first_line
-from rl_agent.run_dir import RunDir, RunDirError, load_checkpoint_file
+from rl_agent.run_dir import RunDir
+from rl_agent.run_files import RunDirError, load_checkpoint_file
 
 PARAMETERS = (
     ParamSpec("checkpoint", "", str, description="run directory or checkpoint.pt"),

@@ -14,7 +14,7 @@ from rl_agent.algorithms.rollout import collect_episodes
 from rl_agent.finite import NonFiniteError, require_finite_state, require_finite_statistics
 from rl_agent.intrinsic import IntrinsicSource
 from rl_agent.metrics import epoch_row
-from rl_agent.run_dir import RunDirError, checkpoint_problem, checkpoint_rows
+from rl_agent.run_files import RunDirError, checkpoint_problem, checkpoint_rows
 
 
 @dataclass

@@ -31,7 +31,8 @@ from rl_agent.recording.run_metadata import (read_run_metrics, write_epoch_field
                                              write_run_metadata)
 from rl_agent.recording.salvage import flushed_messages, recover
 from rl_agent.recording.writer import BagWriter
-from rl_agent.run_dir import DESCRIPTION_TYPES, RunDir, RunDirError
+from rl_agent.run_dir import RunDir
+from rl_agent.run_files import DESCRIPTION_TYPES, RunDirError
 from rl_agent.run_node import load_agent
 from rl_agent.trainer import Trainer
 from cartpole_sim.ros_common.params import StartupError

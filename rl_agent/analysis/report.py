@@ -21,7 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from cartpole_sim import tasks
-from rl_agent.run_dir import RunDir, RunDirError, description_problem
+from rl_agent.run_dir import RunDir
+from rl_agent.run_files import RunDirError, description_problem
 
 # two-sided 95 % Student-t quantiles t_{0.975, df}, df = 1…30; beyond, the normal 1.96
 T_975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
