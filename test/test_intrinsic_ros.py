@@ -2,6 +2,7 @@
 the same rewards as in-process, every algorithm trains with each method over ROS, and a
 dead IM node is a clear timeout error."""
 import json
+import signal
 
 import numpy as np
 import pytest
@@ -129,17 +130,18 @@ def test_a_dead_im_node_gives_a_timeout_error(ros_launch, tmp_path):
     assert "Traceback" not in train.output()
 
 
+@pytest.mark.parametrize("bad, shown", [(1e308, "1e+308"), (float("nan"), "nan")])
 def test_a_non_finite_answer_stops_the_run_and_keeps_the_good_checkpoint(
-        ros_launch, ros_node, tmp_path):
-    """A fake IM node answers epoch 1 well and then 1e308: the run stops with one line
-    naming the node and the batch; the checkpoint stays at epoch 1."""
+        ros_launch, ros_node, tmp_path, bad, shown):
+    """A fake IM node answers epoch 1 well and then NaN or 1e308: the run stops with one
+    line naming the node and the batch; the checkpoint stays at epoch 1."""
     fake = ros_node("fake_im", namespace="/train")
     publisher = fake.node.create_publisher(Float64MultiArray, "/train/rewards", 10)
 
     def answer(msg):
         batch = protocol.unpack_transitions(msg)
         r_ex = batch["r_ex"]
-        r_im = np.full(len(r_ex), 0.01 if batch["batch_id"] == 0 else 1e308)
+        r_im = np.full(len(r_ex), 0.01 if batch["batch_id"] == 0 else bad)
         publisher.publish(protocol.pack_rewards(batch["batch_id"], batch["run_id"], r_ex, r_im,
                                                 r_ex + r_im))
 
@@ -158,7 +160,7 @@ def test_a_non_finite_answer_stops_the_run_and_keeps_the_good_checkpoint(
                     message="train to end")
     assert train.returncode == 1, train.output()
     error = train.stderr().strip()
-    assert error == ("train: error: epoch 2: intrinsic reward node, batch 1: r_im holds 1e+308 "
+    assert error == (f"train: error: epoch 2: intrinsic reward node, batch 1: r_im holds {shown} "
                      "(entry 0); numbers must be finite and within ±1e+09; the checkpoint of "
                      "epoch 1 stays"), error
     assert [row["epoch"] for row in _metrics(out)] == [1]
@@ -169,19 +171,30 @@ def test_a_non_finite_answer_stops_the_run_and_keeps_the_good_checkpoint(
     ("ppo", ("return_mean", "samples", "r_im_mean", "value_loss", "kl")),
     ("dqn", ("return_mean", "samples", "r_im_mean", "loss", "q_mean"))])
 def test_a_resumed_run_gets_its_model_back_from_the_im_node(ros_launch, tmp_path, algo, keys):
-    """In-process plants, the IM node over ROS: 2 epochs, then a new train process resuming
-    to 4, gives exactly the numbers of 4 epochs in one go (the model's state travels with
-    the checkpoint; DQN's epochs leave no batch pending)."""
+    """In-process plants, the IM node over ROS: a train SIGKILLed in epoch 3 and resumed
+    by a new train process, against a new IM node (as the system starts one), gives
+    exactly the numbers of 4 epochs in one go (the model's state travels with the
+    checkpoint; DQN's epochs leave no batch pending)."""
+    def train(out, label):
+        return _train(ros_launch, tmp_path / out, label, algo=algo, transport="local",
+                      intrinsic="surprisal", epochs=4)
+
     node = _im_node(ros_launch, "surprisal")
-    whole = _train(ros_launch, tmp_path / "whole", "whole", algo=algo, transport="local",
-                   intrinsic="surprisal", epochs=4)
+    whole = train("whole", "whole")
     assert whole.wait(TRAIN_TIMEOUT) == 0, whole.output()
-    for epochs in (2, 4):
-        part = _train(ros_launch, tmp_path / "cut", f"cut{epochs}", algo=algo,
-                      transport="local", intrinsic="surprisal", epochs=epochs)
-        assert part.wait(TRAIN_TIMEOUT) == 0, part.output()
+    node.stop()
+    node = _im_node(ros_launch, "surprisal")
+    cut = train("cut", "cut")
+    cut.wait_for_output(r"epoch 2/4", timeout=TRAIN_TIMEOUT)
+    cut.stop(signal.SIGKILL)
+    assert cut.returncode == -signal.SIGKILL
+    state = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=True)
+    assert state["epoch"] in (2, 3)                            # killed in epoch 3
+    assert state["agent"]["intrinsic"]["method"]["model"]      # the node's model, saved
+    node.stop()
+    node = _im_node(ros_launch, "surprisal")                   # it knows nothing of the run
+    resumed = train("cut", "resumed")
+    assert resumed.wait(TRAIN_TIMEOUT) == 0, resumed.output()
     assert [[r[k] for k in keys] for r in _metrics(tmp_path / "cut")] == \
         [[r[k] for k in keys] for r in _metrics(tmp_path / "whole")]
-    state = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=True)
-    assert state["agent"]["intrinsic"]["method"]["model"]      # the node's model, saved
     assert node.alive

@@ -3,6 +3,7 @@ duplicate a row whatever moment a kill comes at, no non-finite number in a check
 import json
 import os
 import re
+import signal
 import subprocess
 import sys
 
@@ -21,10 +22,6 @@ from rl_agent.trainer import Trainer
 
 DETERMINISTIC = ("epoch", "episodes", "return_mean", "return_min", "return_max",
                  "shadow_return_mean", "episode_length_mean", "samples", "total_samples")
-
-
-class Killed(Exception):
-    """Stands for SIGKILL at one moment of an epoch."""
 
 
 def _row(epoch):
@@ -105,47 +102,71 @@ def _trainer(path, epochs, fail=None):
     run = RunDir(path)
     run.describe({"algo": "trpo"})
     if fail is not None:
-        fail(run)
+        fail(run, env)
     return Trainer(agent, env, run, epochs, progress=lambda line: None)
 
 
-def _kill_at(phase, epoch=2):
-    """A RunDir patch that raises Killed at ``phase`` of epoch ``epoch``."""
-    def patch(run):
-        save, append = run.save_checkpoint, run.append_metrics
+def _sigkill():
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+def kill_at(phase, epoch=2):
+    """A patch of the run directory and env that SIGKILLs this process at ``phase`` of
+    epoch ``epoch``: no exception, no cleanup, what a kill or a power loss does."""
+    def patch(run, env):
+        save, append, step = run.save_checkpoint, run.append_metrics, env.step
+        steps_in_epoch = []
 
         def save_checkpoint(state):
             if state["epoch"] == epoch and phase == "before checkpoint":
-                raise Killed
+                _sigkill()
             if state["epoch"] == epoch and phase == "checkpoint half written":
                 with open(run.checkpoint_file + ".tmp", "wb") as handle:
                     handle.write(b"PK\x03\x04 torn")
-                raise Killed
+                _sigkill()
             save(state)
             if state["epoch"] == epoch and phase == "after checkpoint":
-                raise Killed
+                _sigkill()
 
         def append_metrics(row):
             if row["epoch"] == epoch and phase == "row half written":
                 with open(run.metrics_file, "a", encoding="utf-8") as handle:
                     handle.write(json.dumps(row)[:25])
-                raise Killed
+                _sigkill()
             append(row)
             if row["epoch"] == epoch and phase == "after row":
-                raise Killed
+                _sigkill()
+            if row["epoch"] == epoch - 1:
+                steps_in_epoch.append(0)          # epoch ``epoch`` is sampling from here
 
-        run.save_checkpoint, run.append_metrics = save_checkpoint, append_metrics
+        def env_step(*args, **kwargs):
+            if steps_in_epoch and phase == "mid-epoch":
+                steps_in_epoch[0] += 1
+                if steps_in_epoch[0] == 10:
+                    _sigkill()
+            return step(*args, **kwargs)
+
+        run.save_checkpoint, run.append_metrics, env.step = \
+            save_checkpoint, append_metrics, env_step
     return patch
 
 
-@pytest.mark.parametrize("phase", ["before checkpoint", "checkpoint half written",
+@pytest.mark.parametrize("phase", ["mid-epoch", "before checkpoint", "checkpoint half written",
                                    "after checkpoint", "row half written", "after row"])
 def test_a_kill_at_any_moment_of_an_epoch_loses_and_repeats_nothing(tmp_path, phase):
     whole = _trainer(str(tmp_path / "whole"), 3).run()
-    with pytest.raises(Killed):
-        _trainer(str(tmp_path / "cut"), 3, _kill_at(phase)).run()
-    _trainer(str(tmp_path / "cut"), 3).run()
-    resumed = RunDir(str(tmp_path / "cut")).read_metrics()
+    cut = str(tmp_path / "cut")
+    code = ("import sys\nimport torch\n"
+            f"torch.set_num_threads({torch.get_num_threads()})\n"   # this process's numbers
+            f"sys.path.insert(0, {os.path.dirname(__file__)!r})\n"
+            "from test_run_dir import _trainer, kill_at\n"
+            f"_trainer({cut!r}, 3, kill_at({phase!r})).run()\n")
+    killed = subprocess.run([sys.executable, "-c", code], timeout=300, capture_output=True,
+                            text=True)
+    assert killed.returncode == -signal.SIGKILL, killed.stderr
+    assert 1 <= len(RunDir(cut).read_metrics()) <= 2        # it died in epoch 2
+    _trainer(cut, 3).run()
+    resumed = RunDir(cut).read_metrics()
     assert [[r[k] for k in DETERMINISTIC] for r in resumed] == \
         [[r[k] for k in DETERMINISTIC] for r in whole]
 
@@ -192,6 +213,40 @@ def test_a_non_finite_reward_stops_the_run_and_the_good_checkpoint_stays(tmp_pat
         trainer.run()
     assert trainer.run_dir.load_checkpoint()["epoch"] == 2
     assert [r["epoch"] for r in trainer.run_dir.read_metrics()] == [1, 2]
+
+
+@pytest.mark.parametrize("algo, overrides, network, message", [
+    ("dqn", {"batch_size": 16}, lambda agent: agent.q[0].weight, r"update \d+: loss = nan"),
+    ("trpo", {"episodes_per_update": 2, "train_v_iters": 3},
+     lambda agent: agent.value.net.net[0].weight, r"advantages holds nan")])
+def test_a_non_finite_loss_stops_the_run_naming_its_update(tmp_path, algo, overrides, network,
+                                                           message):
+    # a network turned NaN in the middle of epoch 2's sampling: the family's own check
+    # (every update's loss and statistics; the advantages) stops the run before the end
+    # of the epoch, and the checkpoint of epoch 1 stays
+    config = configs.override(configs.load({"dqn": "dqnswingupRARE",
+                                            "trpo": "trpoSwingup"}[algo]), overrides)
+    env = tasks.VecTaskEnv("CartpoleStabShort-v0", 2, seed=1)
+    agent = ALGORITHM_CLASSES[algo](config, env.spec.observation_size, 1, seed=1)
+    run = RunDir(str(tmp_path / "run"))
+    run.describe({"algo": algo})
+    trainer = Trainer(agent, env, run, 3, progress=lambda line: None)
+    step, steps = env.step, []
+
+    def poisoned_step(*args, **kwargs):
+        if trainer.epoch == 1:
+            steps.append(1)
+            if len(steps) == 3:
+                with torch.no_grad():
+                    network(agent).fill_(float("nan"))
+        return step(*args, **kwargs)
+
+    env.step = poisoned_step
+    with pytest.raises(NonFiniteError, match=rf"^epoch 2: {message}.*; the checkpoint of "
+                                             r"epoch 1 stays$"):
+        trainer.run()
+    assert run.load_checkpoint()["epoch"] == 1
+    assert [r["epoch"] for r in run.read_metrics()] == [1]
 
 
 def test_a_non_finite_parameter_never_reaches_the_checkpoint(tmp_path):
