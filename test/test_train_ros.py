@@ -75,10 +75,12 @@ def _unlocked(path):
 
 
 def _abandoned_fastdds_files(since):
-    """Fast DDS lock files in /dev/shm made since ``since`` that nobody holds: what a
-    participant that died without its destructors leaves."""
-    return [p.name for p in Path("/dev/shm").glob("fastrtps_*_[es]l")
-            if p.stat().st_mtime >= since - 1.0 and _unlocked(p)]
+    """Fast DDS files in /dev/shm touched since ``since`` (segments, their lock files,
+    port files and their semaphores) and, for lock files, held by nobody: what a
+    participant that used shared memory and died without its destructors leaves."""
+    return [p.name for p in Path("/dev/shm").iterdir()
+            if re.search(r"fastrtps|fastdds", p.name) and p.stat().st_mtime >= since - 1.0
+            and (not re.search(r"_[es]l$", p.name) or _unlocked(p))]
 
 
 def test_a_sim_killed_mid_epoch_gives_a_timeout_error_and_leaves_no_shm_file(ros_launch,
