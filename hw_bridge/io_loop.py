@@ -1,8 +1,10 @@
 """The bridge's I/O thread, ROS-free: it owns the device link and runs at the server's pace.
 
-Per sample: read the newest (drops counted), let the reset procedure (while one runs) and
-then the safety layer decide the voltage, send it (one command per sample), hand the
-state to a :class:`StateSink`. Plant time k counts device samples since the first
+Per read: take every sample that arrived (a backlog or a burst of the server's), let the
+reset procedure (while one runs) and then the safety layer see each in turn, send the
+newest one's voltage (one command per read, never more commands than samples; the older
+samples of a read count as drops), and hand every state to a :class:`StateSink`, each
+with the voltage in force at it. Plant time k counts device samples since the first
 connection; after a reconnection it goes on from the last k plus the silent time, so
 drops and outages show as gaps and time never goes back.
 
@@ -14,7 +16,7 @@ import math
 import threading
 import time
 import traceback
-from typing import Optional, Protocol, Tuple
+from typing import List, Optional, Protocol, Tuple
 
 from cartpole_sim.physics import wrap_angle
 from hw_bridge.link import DEVICE_PERIOD, LinkError, measure_rate, rate_problem
@@ -35,8 +37,9 @@ class Link(Protocol):
     def connect(self) -> None:
         """Open the connection; LinkError when it fails."""
 
-    def read_newest(self) -> Tuple[Tuple[float, float, float, float], int]:
-        """The newest whole sample and how many were consumed; LinkError on silence."""
+    def read_samples(self) -> List[Tuple[float, float, float, float]]:
+        """Every whole sample that arrived (at least one), oldest first; LinkError on
+        silence."""
 
     def send(self, volts: float) -> None:
         """One command; LinkError when the connection is gone."""
@@ -144,13 +147,21 @@ class DeviceLoop:
         self._wake = threading.Event()
         self._request: Optional[ResetRequest] = None
         self._lost_at = None
+        self._volts_in_force = 0.0      # the last command sent: the server holds it
         self._lock = threading.Lock()
 
     # -- life -------------------------------------------------------------------------------
     def open(self):
         """Connect and check the rate (RateRefused, LinkError); 0 V is sent meanwhile."""
-        self.link.connect()
+        self._connect_checked()
         self.safety.connection_opened()
+
+    def _connect_checked(self):
+        """Connect and measure the server's rate, at 0 V; RateRefused (closed) unless it
+        is the 500 Hz build's: at configure and at every reconnection (a server model
+        restarted meanwhile may be another build)."""
+        self.link.connect()
+        self._volts_in_force = 0.0
         try:
             self.rate_hz = measure_rate(self.link)
         except LinkError:
@@ -257,19 +268,22 @@ class DeviceLoop:
             self.link.close(final_volts=0.0)
 
     def _cycle(self):
-        sample, count = self.link.read_newest()
-        now = time.monotonic()
-        self.stats.record(count, now)
-        self.tick += count
-        wish = self._procedure_volts(sample)
-        decision = self.safety.step(sample, self.tick, wish)
-        self.link.send(decision.volts)
-        request = self._request
-        procedure = request.procedure if request is not None else None
-        centre = self.safety.centre if procedure is None or procedure.centre is None \
-            else procedure.centre
-        self._finish_procedure(decision)
-        self.sink.publish_state(self.tick, published_state(sample, centre), decision.volts)
+        samples = self.link.read_samples()
+        self.stats.record(len(samples), time.monotonic())
+        for i, sample in enumerate(samples):
+            self.tick += 1
+            wish = self._procedure_volts(sample)
+            decision = self.safety.step(sample, self.tick, wish)
+            if i == len(samples) - 1:          # the newest: its answer is sent
+                self.link.send(decision.volts)
+                self._volts_in_force = decision.volts
+            request = self._request
+            procedure = request.procedure if request is not None else None
+            centre = self.safety.centre if procedure is None or procedure.centre is None \
+                else procedure.centre
+            self._finish_procedure(decision)
+            self.sink.publish_state(self.tick, published_state(sample, centre),
+                                    self._volts_in_force)
 
     def _link_down(self, reason):
         self.link.close(final_volts=0.0)
@@ -287,11 +301,11 @@ class DeviceLoop:
             if not self._running.is_set():
                 return
             try:
-                self.link.connect()
+                self._connect_checked()
             except LinkError as error:
                 backoff = min(2 * backoff, BACKOFF_MAX)
-                self.sink.report("warning", f"reconnecting: {error}; next try in "
-                                            f"{backoff:g} s")
+                self.sink.report("error" if isinstance(error, RateRefused) else "warning",
+                                 f"reconnecting: {error}; next try in {backoff:g} s")
                 continue
             self.stats.reconnects += 1
             silent = time.monotonic() - (self._lost_at or time.monotonic())

@@ -5,9 +5,9 @@ float64 ``(x_raw m, θ_raw rad, ẋ m/s, θ̇ rad/s)``. The client sends one big
 float64, volts; the server holds the last value it received and clips at ±10 V.
 
 :class:`DeviceLink` is the client: connect with a timeout and ``TCP_NODELAY``, read whole
-32-byte samples (short reads are joined), drain the backlog keeping the newest sample,
-send exactly 8 bytes per command. Every failure is a :class:`LinkError` that says what
-happened (refused, closed, silent).
+32-byte samples (short reads are joined), drain the backlog (every sample is given, the
+newest is the one answered), send exactly 8 bytes per command. Every failure is a
+:class:`LinkError` that says what happened (refused, closed, silent).
 """
 import select
 import socket
@@ -115,11 +115,12 @@ class DeviceLink:
         self._buffer += data
         return True
 
-    def read_newest(self):
-        """Wait for a whole sample, drain what else arrived, return ``(sample, count)``: the
-        newest (x_raw, θ_raw, ẋ, θ̇) and how many samples were consumed (count − 1 of them
-        dropped). LinkError when no whole sample came within ``silence_timeout``
-        (``first_sample_timeout`` for the first sample of a connection)."""
+    def read_samples(self):
+        """Wait for a whole sample, drain what else arrived, return every whole sample
+        consumed, oldest first (the answer goes to the newest; the older ones are
+        counted as :attr:`dropped`). LinkError when no whole sample came within
+        ``silence_timeout`` (``first_sample_timeout`` for the first sample of a
+        connection)."""
         if self._socket is None:
             raise LinkError(f"not connected to {self.where()}")
         silence = self.silence_timeout if self.samples else self.first_sample_timeout
@@ -132,12 +133,11 @@ class DeviceLink:
         while self._receive(0.0):
             pass
         count = len(self._buffer) // SAMPLE_SIZE
-        end = count * SAMPLE_SIZE
-        newest = SAMPLE.unpack_from(self._buffer, end - SAMPLE_SIZE)
-        del self._buffer[:end]
+        samples = [SAMPLE.unpack_from(self._buffer, i * SAMPLE_SIZE) for i in range(count)]
+        del self._buffer[:count * SAMPLE_SIZE]
         self.samples += count
         self.dropped += count - 1
-        return newest, count
+        return samples
 
     def send(self, volts):
         """Send one command: exactly 8 bytes (LinkError when the connection is gone)."""
@@ -172,14 +172,13 @@ class DeviceLink:
 def measure_rate(link, window=RATE_WINDOW, volts=0.0):
     """The server's sample rate in Hz over ``window`` seconds, answering each sample with
     ``volts``: samples counted over the time between the first and the last read."""
-    _, _ = link.read_newest()
+    link.read_samples()
     link.send(volts)
     start = time.monotonic()
     counted, now = 0, start
     while now - start < window:
-        _, count = link.read_newest()
+        counted += len(link.read_samples())
         link.send(volts)
-        counted += count
         now = time.monotonic()
     return counted / (now - start)
 
@@ -189,7 +188,12 @@ def rate_problem(rate_hz):
     if abs(rate_hz - RATE_HZ) <= RATE_TOLERANCE_HZ:
         return None
     builds = [b for b in KNOWN_BUILDS_HZ if abs(rate_hz - b) <= BUILD_MATCH * b]
-    seems = (f"it seems to be the {builds[0]:g} Hz build of the server model" if builds
-             else "no known build of the server model sends at that rate")
+    if builds == [RATE_HZ]:
+        seems = (f"the {RATE_HZ:g} Hz build, but {abs(rate_hz - RATE_HZ):.1f} Hz off: the "
+                 "control PC's timing is off (is it overloaded?)")
+    elif builds:
+        seems = f"it seems to be the {builds[0]:g} Hz build of the server model"
+    else:
+        seems = "no known build of the server model sends at that rate"
     return (f"the server sends {rate_hz:.1f} samples/s, not {RATE_HZ:g} ± "
             f"{RATE_TOLERANCE_HZ:g} Hz: {seems}; the bridge needs the {RATE_HZ:g} Hz build")

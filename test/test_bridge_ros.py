@@ -124,16 +124,36 @@ class BridgeClient:
         return {kv.key: kv.value for kv in self.diagnostics[-1].values}
 
 
+# Samples that arrive together are each published with the voltage in force (the server
+# holds the last command until the bridge's next answer, to the newest of them): a change
+# of the bridge's decision shows up to this many ticks late when the bridge was slow.
+MAX_BURST = 10
+
+
+def assert_held_then_0_V(states):
+    """After an e-stop or a fault: 0 V from the bridge's next answer, i.e. at most the
+    first MAX_BURST states (that arrived with the one the change came at) carry the one
+    voltage the server still held."""
+    first_zero = next(i for i, (_, _, v) in enumerate(states) if v == 0.0)
+    assert first_zero <= MAX_BURST and len({v for _, _, v in states[:first_zero]}) <= 1, \
+        states[:first_zero + 1]
+    assert not any(v for _, _, v in states[first_zero:]), "volts after 0 V"
+
+
+def _changes(values):
+    """``values`` without the repeats of a value (a run of equal values counts once)."""
+    return [v for i, v in enumerate(values) if i == 0 or v != values[i - 1]]
+
+
 def assert_efforts_are_the_logged_commands(efforts, log):
-    """The commands the device got are: configure's 0 V, then exactly the published
-    efforts, then at least one closing 0 V (every way out sends 0 V)."""
-    first_effort = next(i for i, v in enumerate(efforts) if v != 0.0)
-    first_logged = next(i for i, v in enumerate(log) if v != 0.0)
-    start = first_logged - first_effort
-    assert start >= 0 and not any(log[:start]), "non-zero commands before the first state"
-    assert log[start:start + len(efforts)] == efforts, "published efforts != commands sent"
-    tail = log[start + len(efforts):]
-    assert tail and not any(tail), f"the last commands were not 0 V: {tail[-5:]}"
+    """The commands the device got are configure's 0 V, then the published efforts, then
+    at least one closing 0 V (every way out sends 0 V): the same voltages in the same
+    order. (Samples that arrive together are each published with the voltage in force,
+    one command answers the newest: a published voltage may repeat more often than it
+    was sent.)"""
+    assert log and log[-1] == 0.0 and efforts[0] == 0.0 and efforts[-1] == 0.0
+    assert _changes(log) == _changes(efforts), "published efforts != commands sent"
+    assert len(log) <= len(efforts) + 1000, "more commands than samples"
 
 
 def test_safety_behaviours_through_the_bridge(ros_launch, ros_node, tmp_path):
@@ -165,7 +185,7 @@ def test_safety_behaviours_through_the_bridge(ros_launch, ros_node, tmp_path):
     on = [t for t, _, v in client.after(k) if v == 1.0]
     client.rt.spin_until(lambda: any(v == 0.0 for t, _, v in client.after(on[0])))
     off = next(t for t, _, v in client.after(on[0]) if v == 0.0)
-    assert off - on[0] <= TICKS_PER_COMMAND + 2, (on[0], off)
+    assert off - on[0] <= TICKS_PER_COMMAND + 2 + MAX_BURST, (on[0], off)
 
     # clamp to max_voltage, NaN to 0 V
     mark = client.last_tick()
@@ -188,21 +208,27 @@ def test_safety_behaviours_through_the_bridge(ros_launch, ros_node, tmp_path):
     assert max(abs(s[1][0]) for s in beyond) < 0.35
 
     # backlog and hard limit: a bridge frozen for 1 s while 8 V push the cart (the server
-    # holds the voltage) finds the cart at the end stop: it drains the piled-up samples
-    # (drops, no link fault) and the newest one latches the fault, 0 V until a reset
+    # holds the voltage) finds the cart at the end stop: it drains the piled-up samples,
+    # publishes every one (held at 8 V by the server; no gap, no link fault), the first
+    # beyond 0.35 m latches the fault and the answer to the newest is 0 V until a reset
     client.drive(-2.0, lambda: client.states[-1][1][0] < -0.25)
     mark = client.last_tick()
     client.drive(8.0, lambda: any(v == 8.0 for _, _, v in client.after(mark)))
+    frozen_at = client.last_tick()
     bridge.popen.send_signal(signal.SIGSTOP)
     time.sleep(1.0)
     bridge.popen.send_signal(signal.SIGCONT)
-    client.spin_ticks(20)
-    ticks = [t for t, _, _ in client.after(mark)]
-    gap = max(range(1, len(ticks)), key=lambda i: ticks[i] - ticks[i - 1])
-    before_gap, after_gap = client.after(mark)[gap - 1], client.after(mark)[gap]
-    assert after_gap[0] - before_gap[0] >= 250, "the frozen bridge skipped no samples"
-    assert before_gap[1][0] < 0.307, "precondition: frozen before the soft limit"
-    assert after_gap[1][0] > 0.35 and after_gap[2] == 0.0
+    client.rt.spin_until(lambda: client.last_tick() >= frozen_at + 520,
+                         message="the samples of the frozen second")
+    after = client.after(mark)
+    ticks = [t for t, _, _ in after]
+    assert ticks == list(range(ticks[0], ticks[0] + len(ticks))), "a sample went unpublished"
+    beyond = next(i for i, s in enumerate(after) if s[1][0] > 0.35)
+    assert after[beyond - 1][1][0] < 0.35 and after[beyond][2] in (8.0, 0.0)
+    answered = next(i for i, s in enumerate(after) if i >= beyond and s[2] == 0.0)
+    assert {v for _, _, v in after[beyond:answered]} <= {8.0}     # what the server held
+    assert not any(v for _, _, v in after[answered:]), "volts after the fault"
+    assert answered - beyond < 500          # the answer to the burst's newest sample
     assert "beyond ±0.35 m" in client.status_with("fault: cart at +0.").message
     client.rt.spin_until(lambda: int(client.status_values()["drops"]) >= 250)
     assert "link fault" not in bridge.output()
@@ -218,12 +244,12 @@ def test_safety_behaviours_through_the_bridge(ros_launch, ros_node, tmp_path):
     response = client.estop(True)
     engaged = int(re.search(r"after tick (\d+)", response.message).group(1))
     client.drive(1.0, lambda: len(client.after(engaged)) >= 100)
-    assert not any(v for _, _, v in client.after(engaged))
+    assert_held_then_0_V(client.after(engaged))
     client.rt.spin_until(lambda: client.estop_states and client.estop_states[-1] is True)
     assert client.reset().message == "reset: e-stop engaged: release it first"
     client.estop(False)
     client.drive(1.0, lambda: len(client.after(engaged)) >= 200)
-    assert not any(v for _, _, v in client.after(engaged)), "obeyed before a reset"
+    assert_held_then_0_V(client.after(engaged))           # not obeyed before a reset
     assert client.reset().success
     client.rt.spin_until(lambda: client.status_values()["estops"] == "1")
     assert client.status_values()["hard_limit_faults"] == "1"

@@ -87,22 +87,22 @@ def test_short_reads_make_one_whole_sample(server, client):
         time.sleep(0.005)
     sender = threading.Timer(0.01, lambda: sock.sendall(data[31:]))
     sender.start()
-    assert client.read_newest() == ((0.1, 0.2, 0.3, 0.4), 1)
+    assert client.read_samples() == [(0.1, 0.2, 0.3, 0.4)]
     sender.join()
     assert (client.samples, client.dropped) == (1, 0)
 
 
-def test_a_backlog_is_drained_keeping_the_newest(server, client):
+def test_a_backlog_is_drained_giving_every_sample_in_order(server, client):
     sock = server.connected()
     sock.sendall(b"".join(pack_sample(i, 0.0, 0.0, 0.0) for i in range(5))
                  + pack_sample(9.0, 0, 0, 0)[:10])
-    reads = [client.read_newest()]
-    while sum(count for _, count in reads) < 5:          # TCP may deliver it in parts
-        reads.append(client.read_newest())
-    assert reads[-1][0] == (4.0, 0.0, 0.0, 0.0) and sum(c for _, c in reads) == 5
+    reads = [client.read_samples()]
+    while sum(map(len, reads)) < 5:                      # TCP may deliver it in parts
+        reads.append(client.read_samples())
+    assert [s for read in reads for s in read] == [(float(i), 0.0, 0.0, 0.0) for i in range(5)]
     assert (client.samples, client.dropped) == (5, 5 - len(reads))
     sock.sendall(pack_sample(9.0, 0, 0, 0)[10:])         # the partial sample completes
-    assert client.read_newest() == ((9.0, 0.0, 0.0, 0.0), 1)
+    assert client.read_samples() == [(9.0, 0.0, 0.0, 0.0)]
 
 
 def test_commands_are_8_bytes_and_close_sends_0_V(server, client):
@@ -124,24 +124,24 @@ def test_refused_closed_and_silent_are_clear_errors(server, client):
         DeviceLink("127.0.0.1", port).connect()
     start = time.monotonic()
     with pytest.raises(LinkError, match=r"no sample from 127.0.0.1:\d+ for 1000 ms"):
-        client.read_newest()                       # a new connection's first sample: 1 s
+        client.read_samples()                       # a new connection's first sample: 1 s
     assert time.monotonic() - start >= 1.0
     server.connected().sendall(pack_sample(0, 0, 0, 0))
-    client.read_newest()
+    client.read_samples()
     start = time.monotonic()
     with pytest.raises(LinkError, match=r"no sample from 127.0.0.1:\d+ for 50 ms"):
-        client.read_newest()
+        client.read_samples()
     assert time.monotonic() - start >= 0.05
     server.connected().close()
     with pytest.raises(LinkError, match="closed the connection"):
-        client.read_newest()
+        client.read_samples()
 
 
 @pytest.mark.parametrize("rate, words", [
     (500.0, None), (504.9, None), (495.1, None),
     (100.2, "100.2 samples/s, not 500 ± 5 Hz: it seems to be the 100 Hz build"),
     (249.0, "it seems to be the 250 Hz build"),
-    (506.0, "it seems to be the 500 Hz build"),
+    (506.0, "the 500 Hz build, but 6.0 Hz off: the control PC's timing is off"),
     (333.0, "no known build of the server model sends at that rate"),
 ])
 def test_rate_problems_name_the_build(rate, words):
@@ -155,8 +155,9 @@ def test_rate_problems_name_the_build(rate, words):
 # --- the I/O loop over a scripted link (device time, no sockets) --------------------------
 
 class ModelLink:
-    """A Link whose samples come from a DeviceModel, one tick per read (at most one per
-    ``pace`` seconds of wall time: 0, as fast as the loop reads)."""
+    """A Link whose samples come from a DeviceModel: ``pace`` 0, one tick per read, as
+    fast as the loop reads; else one tick every ``pace`` seconds of wall time since the
+    connection, like a server: a read waits for the next one and gives every one due."""
 
     def __init__(self, model, pace=0.0):
         self.model = model
@@ -164,14 +165,22 @@ class ModelLink:
         self.connected = False
         self.sent = []
         self.closed_with = []
+        self.fail_next_read = False
 
     def connect(self):
         self.connected = True
+        self._since, self._given = time.monotonic(), 0
 
-    def read_newest(self):
-        if self.pace:
-            time.sleep(self.pace)
-        return self.model.tick(), 1
+    def read_samples(self):
+        if self.fail_next_read:
+            self.fail_next_read = False
+            raise LinkError("no sample from model for 50 ms")
+        if not self.pace:
+            return [self.model.tick()]
+        time.sleep(max(0.0, self._since + (self._given + 1) * self.pace - time.monotonic()))
+        due = max(1, int((time.monotonic() - self._since) / self.pace) - self._given)
+        self._given += due
+        return [self.model.tick() for _ in range(due)]
 
     def send(self, volts):
         self.sent.append(volts)
@@ -236,6 +245,72 @@ def test_loop_resets_then_publishes_centred_wrapped_states():
     assert device.closed_with == [0.0]
 
 
+class BurstLink(ModelLink):
+    """A server that sends its samples in bursts of ``size`` (a read gets them all)."""
+
+    def __init__(self, model, size):
+        super().__init__(model)
+        self.size, self.reads = size, 0
+
+    def read_samples(self):
+        self.reads += 1
+        return [self.model.tick() for _ in range(self.size)]
+
+
+def test_samples_that_arrive_together_are_each_published_and_the_newest_answered():
+    sink = Sink()
+    model = DeviceModel(PhysicsSource(np.random.default_rng(0), start_x=-0.2,
+                                      hold_upright=True))
+    device = BurstLink(model, 5)
+    device.connect()
+    loop = DeviceLoop(device, Safety(), sink)
+    loop.start()
+    try:
+        success, message = loop.reset("upright")
+        assert success, message
+        wait_until(lambda: len(sink.states) > 500)
+    finally:
+        loop.stop()
+    ticks = [tick for tick, _, _ in sink.states]
+    assert ticks == list(range(1, len(ticks) + 1))             # every sample, once, in order
+    reads = len(ticks) // 5
+    assert len(device.sent) in (reads, reads + 1)               # one command per read
+    # a burst's older samples carry the voltage in force (the last one sent), its newest
+    # the one sent in answer to it
+    sent = iter(device.sent)
+    in_force = 0.0
+    for start in range(0, 5 * reads, 5):
+        burst = [volts for _, _, volts in sink.states[start:start + 5]]
+        answer = next(sent)
+        assert burst == [in_force] * 4 + [answer]
+        in_force = answer
+    assert loop.stats.dropped == 4 * device.reads              # answered together
+
+
+def test_a_reconnection_to_another_server_build_is_refused():
+    sink = Sink()
+    model = DeviceModel(PhysicsSource(np.random.default_rng(0), hold_upright=False))
+    device = ModelLink(model, pace=link.DEVICE_PERIOD)
+    loop = DeviceLoop(device, Safety(), sink)
+    loop.open()                                  # the 500 Hz build: accepted
+    assert abs(loop.rate_hz - 500.0) <= 5.0
+    loop.start()
+    try:
+        wait_until(lambda: len(sink.states) > 50)
+        device.pace = 2 * link.DEVICE_PERIOD      # the model restarted as the 250 Hz build
+        device.fail_next_read = True              # (the connection dropped meanwhile)
+        wait_until(lambda: any("250 Hz build" in text for _, text in sink.reports), 20.0)
+        level, text = next(r for r in sink.reports if "250 Hz build" in r[1])
+        assert level == "error" and text.startswith("reconnecting: model: the server sends ")
+        published = len(sink.states)
+        time.sleep(0.5)
+        assert len(sink.states) == published      # nothing from a refused server
+        assert loop.safety.status()[0].value == "fault"
+    finally:
+        loop.stop()
+    assert device.closed_with[-1] == 0.0
+
+
 def test_an_aborted_reset_answers_and_sends_0_V():
     sink = Sink()
     # paced (1 ms a tick), so the 2 s push at -1.5 V lasts a second of wall time at least
@@ -257,11 +332,11 @@ def test_an_aborted_reset_answers_and_sends_0_V():
 
 
 def test_an_error_in_the_loop_sends_0_V_reconnects_and_refuses_commands():
-    sink = Sink(fail_at=200)
-    loop, device = running_loop(sink, hold_upright=False)
+    sink = Sink(fail_at=200)      # at the server's pace: the reconnection checks the rate
+    loop, device = running_loop(sink, hold_upright=False, pace=link.DEVICE_PERIOD)
     try:
         wait_until(lambda: loop.safety.counters.link_faults == 1 and device.connected
-                   and sink.states and sink.states[-1][0] > 300)
+                   and sink.states and sink.states[-1][0] > 1000)
         assert device.closed_with[0] == 0.0
         assert [level for level, _ in sink.reports][:1] == ["error"]
         assert "publishing failed" in sink.reports[0][1]
