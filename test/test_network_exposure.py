@@ -206,3 +206,18 @@ def probe(namespaces):
 if __name__ == "__main__":
     prepare_environment()
     print(json.dumps(probe(sys.argv[1:])), flush=True)
+
+
+@pytest.mark.parametrize("strategy", [None, "Permissive", "Enforce"])
+def test_dds_security_asked_of_these_wheels_is_one_line_and_exit_2(ros_env, strategy):
+    # rcl's default (Permissive) would start without security and say nothing
+    from conftest import ROS2
+    env = dict(ros_env, ROS_SECURITY_ENABLE="true")
+    if strategy:
+        env["ROS_SECURITY_STRATEGY"] = strategy
+    result = subprocess.run([str(ROS2), "run", "cartpole_sim", "sim"], env=env,
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2, result
+    assert result.stderr == ("sim: error: ROS_SECURITY_ENABLE=true asks for DDS security: "
+                             "these wheels' Fast DDS is built without DDS security "
+                             "(docs/reliability.md); unset ROS_SECURITY_ENABLE\n")

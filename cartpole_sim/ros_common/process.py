@@ -18,7 +18,6 @@ import signal
 import sys
 import tempfile
 import threading
-import warnings
 from typing import Any, Callable
 
 from cartpole_sim.ros_common.params import StartupError
@@ -86,6 +85,8 @@ def init_rclpy(args):
     init so that the one line from :func:`run_node` is all a user sees."""
     import rclpy
     from rclpy.signals import SignalHandlerOptions
+    if security_asked():   # refused before rcl, whose Permissive default would go on without
+        raise StartupError(f"ROS_SECURITY_ENABLE=true asks for DDS security: {NO_SECURITY}")
     sys.stderr.flush()
     saved = os.dup(2)
     with tempfile.TemporaryFile(mode="w+b") as captured:
@@ -106,9 +107,6 @@ def init_rclpy(args):
             return
     detail = str(error).replace("failed to initialize rcl: ", "").split(", at /")[0]
     detail = detail.split(". Error:")[0].strip()
-    if security_asked():
-        raise StartupError(f"cannot start with ROS_SECURITY_ENABLE=true ({detail}): "
-                           f"{NO_SECURITY}")
     raise StartupError(f"invalid ROS arguments: {detail}")
 
 
@@ -119,21 +117,6 @@ NO_SECURITY = ("these wheels' Fast DDS is built without DDS security (docs/relia
 def security_asked():
     """Whether the environment asks for DDS security (SROS2)."""
     return os.environ.get("ROS_SECURITY_ENABLE", "").lower() == "true"
-
-
-def create_node(make):
-    """``make()`` (a node), with rcl's failure to create one as a StartupError: the
-    only one seen is DDS security asked of these wheels."""
-    try:
-        with warnings.catch_warnings():    # rclpy warns of the half-made node it tears down
-            if security_asked():
-                warnings.simplefilter("ignore", RuntimeWarning)
-            return make()
-    except RuntimeError as error:         # rclpy's RCLError is a RuntimeError
-        if not security_asked():
-            raise
-        raise StartupError(f"cannot create the node with ROS_SECURITY_ENABLE=true: "
-                           f"{NO_SECURITY}") from error
 
 
 def fail(program, message, code=2):
@@ -185,7 +168,7 @@ def run_node(factory: Callable[[], Any], program: str, args=None,
     try:
         if _start(args, usage):
             return 0
-        node = create_node(factory)
+        node = factory()
         executor = make_executor(kind=executor_kind)
         executor.add_node(node)
         spin_until_stopped(executor, stop, context=node.context)
@@ -220,7 +203,7 @@ def run_job(job, program, node_name, args=None):
     previous = {s: signal.signal(s, raise_interrupted) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         _start(args)
-        node = create_node(lambda: rclpy.create_node(node_name))
+        node = rclpy.create_node(node_name)
         executor = make_executor()
         executor.add_node(node)
         return job(node, executor)
