@@ -29,6 +29,7 @@ from cartpole_sim.controller_node import CARTPOLE_TASKS
 from cartpole_sim.ros_common.domains import isolate as isolate_domain
 from cartpole_sim.ros_common.launch import (ProcessGroup, UsageError, parse_launch_parameters,
                                             ros2_command)
+from cartpole_sim.ros_common.paths import output_problem
 from cartpole_sim.ros_common.params import (EPISODES_MAX, ParameterError, ParamSpec,
                                             check_texts, launcher_usage, refuse_unknown)
 from hw_bridge.safety import DEFAULT_MAX_VOLTAGE, VOLTAGE_CEILING
@@ -103,6 +104,9 @@ def plan(values, port):
         "hw_bridge", "bridge", "--ros-args", "-r", f"__ns:={NAMESPACE}", "-p", "host:=127.0.0.1",
         "-p", f"port:={port}", "-p", f"max_voltage:={own['max_voltage']}")
     out = own["out"] or os.path.join("rehearsals", time.strftime("%Y%m%d-%H%M%S"))
+    problem = output_problem(out)
+    if problem:
+        raise UsageError(f"invalid value {out!r} for parameter 'out': {problem}")
     if own["record"]:
         processes["record"] = ros2_command(
             "rl_agent", "record", "--ros-args", "-p", f"out:={os.path.join(out, BAG_NAME)}")

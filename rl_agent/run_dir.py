@@ -36,6 +36,10 @@ from rl_agent.run_files import (RunDirError, description_problem, load_checkpoin
 IDENTITY_KEYS = ("algo", "task", "config", "seed", "intrinsic")   # what makes two runs one
 
 
+class RunDirInUse(RunDirError):
+    """Another process writes the run directory (its lock is held)."""
+
+
 def _atomic_write(path, write):
     tmp = f"{path}.tmp"
     with open(tmp, "wb") as handle:
@@ -76,7 +80,7 @@ class RunDir:
         self._lock = handle
 
     def _in_use(self, holder):
-        return RunDirError(f"{self.path} is in use by {holder}; wait for it to end or "
+        return RunDirInUse(f"{self.path} is in use by {holder}; wait for it to end or "
                            "choose another 'out'")
 
     def unlock(self):

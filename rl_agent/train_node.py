@@ -11,7 +11,6 @@ mode); on realtime plants each epoch counts its deadline misses (docs/realtime.m
 Progress is printed per epoch and published on ``~/metrics/epoch`` (Float64MultiArray,
 fields ``rl_agent.metrics.EPOCH_FIELDS``).
 """
-import os
 
 import torch
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -22,13 +21,14 @@ from cartpole_sim.plant_names import PLANTS, checked_plants
 from cartpole_sim.ros_common.params import (EPISODES_MAX, SEED_MAX, THREADS_MAX, TIMEOUT_MAX,
                                             ParameterError, ParamSpec, StartupError,
                                             declare_parameters, parameter_overrides)
+from cartpole_sim.ros_common.paths import output_problem
 from cartpole_sim.ros_common.process import JobError, run_job
 from rl_agent import config as configs
 from rl_agent.algorithms.registry import ALGORITHM_CLASSES, ON_POLICY
 from rl_agent.finite import NonFiniteError
 from rl_agent.intrinsic import INTRINSIC_CHOICES, LocalIntrinsic
 from rl_agent.metrics import EPOCH_FIELDS, default_run_dir
-from rl_agent.run_dir import RunDir, RunDirError
+from rl_agent.run_dir import RunDir, RunDirError, RunDirInUse
 from rl_agent.trainer import Trainer, format_duration
 
 EPOCHS_MAX = 100_000      # the thesis trains a few thousand at most; more is a typo
@@ -81,10 +81,12 @@ def config_overrides(node):
 
 
 def checked_out(out):
-    """The run directory ``out`` names; ParameterError when it is a file."""
-    if os.path.isfile(out):
-        raise ParameterError(f"invalid value {out!r} for parameter 'out': it is a file, not a "
-                             "run directory; choose another 'out'")
+    """The run directory ``out`` names; ParameterError when it cannot be one (a file,
+    below a file, not writable)."""
+    problem = output_problem(out)
+    if problem:
+        raise ParameterError(f"invalid value {out!r} for parameter 'out': {problem}; choose "
+                             "another 'out'")
     return out
 
 
@@ -157,14 +159,16 @@ def train(node, executor):
                    "seed": params["seed"], "transport": params["transport"],
                    "plants": plants, "model": params["model"], "fields": list(EPOCH_FIELDS),
                    "intrinsic": {k: params[k] for k in params if k.startswith("intrinsic")}}
-    try:
+    try:        # a damaged run directory or another run's: the user's to mend (exit 2)
         run_dir.check(description)
-    except RunDirError as error:
+    except RunDirInUse as error:                  # a process writing it now (exit 1)
         raise JobError(str(error)) from None
+    except RunDirError as error:
+        raise StartupError(str(error)) from None
     try:
         seed = plant_seed(params["seed"], run_dir)
     except RunDirError as error:
-        raise JobError(f"{error}; delete it to start over") from None
+        raise StartupError(f"{error}; delete it to start over") from None
     if params["check"]:
         print(f"train: parameters are valid; run directory {run_dir.path}", flush=True)
         return 0

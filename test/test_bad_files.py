@@ -401,7 +401,7 @@ def test_commands_on_damaged_files_say_one_line(ros_launch, tmp_path):
     whole = checkpoint.read_bytes()
     checkpoint.write_bytes(whole[:len(whole) // 2])
     resume = ros_launch("rl_agent", "train", params=dict(params, epochs=2), label="cut")
-    _one_error_line(resume, "train", 1, r"checkpoint\.pt is damaged or not a quanser-im "
+    _one_error_line(resume, "train", 2, r"checkpoint\.pt is damaged or not a quanser-im "
                                         r"checkpoint \(.*\); delete it to start over")
     checkpoint.write_bytes(whole)
     state = torch.load(checkpoint, weights_only=True)
@@ -420,5 +420,5 @@ def test_commands_on_damaged_files_say_one_line(ros_launch, tmp_path):
     _bag(str(tmp_path / "whole.mcap"), "zstd", {"algo": "trpo"})
     bag.write_bytes((tmp_path / "whole.mcap").read_bytes()[:-200])
     replay = ros_launch("rl_agent", "replay", params={"bag": str(bag)}, label="replay")
-    _one_error_line(replay, "replay", 1, rf"{re.escape(str(bag))} is cut off .*ros2 run "
+    _one_error_line(replay, "replay", 2, rf"{re.escape(str(bag))} is cut off .*ros2 run "
                                          r"rl_agent recover")

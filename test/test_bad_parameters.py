@@ -126,6 +126,7 @@ NODES = [
                 "out": {"out": "{tmp}/another_run"}},
          combinations=[
              ("a file as out", {"out": "{tmp}/a_file"}, "'out'"),
+             ("out below a file", {"out": "{tmp}/a_file/run"}, "is a file, not a directory"),
              ("a plant twice", {"plants": "[/a, /b, /a]"}, "'plants'"),
              ("not a namespace", {"plants": "[/a//b]"}, "'plants'"),
              ("separate values without intrinsic rewards", {"intrinsic_value": "separate"},
@@ -148,11 +149,13 @@ NODES = [
          valid={"regex": {"regex": "/cartpole_[0-9]+/.*"},
                 "metadata": {"metadata": "{tmp}/not_yet.json"}},
          combinations=[("an existing out", {"out": "{tmp}/a_file"}, "'out'"),
+                       ("out below a file", {"out": "{tmp}/a_file/x.mcap"},
+                        "is a file, not a directory"),
                        ("a bad regex", {"regex": "("}, "'regex'"),
                        ("topics of the wrong type", {"topics": "[1, 2]"}, "'topics'")]),
     Node("replay", "rl_agent.recording.replay_node:main",
          "rl_agent.recording.replay_node:PARAMETERS",
-         base={"bag": "{tmp}/missing.mcap"}, accepted=(1, "no such file"),
+         base={"bag": "{tmp}/missing.mcap"}, accepted=(2, "no such file"),
          valid={"regex": {"regex": "/cartpole_[0-9]+/.*"}},
          combinations=[("no bag", {"bag": "''"}, "'bag'"),
                        ("a bad regex", {"regex": "("}, "'regex'"),
@@ -216,7 +219,8 @@ LAUNCHERS = {  # name: (module, its check path {name: text} -> plan, valid texts
                  [("unknown name", {UNKNOWN: "1"}, f"unknown parameter '{UNKNOWN}'"),
                   ("a checkpoint that is not there", {"checkpoint": "/nowhere/run"},
                    "no run directory or checkpoint"),
-                  ("unclosed quotes", {"device_args": "'unclosed"}, "'device_args'")]),
+                  ("unclosed quotes", {"device_args": "'unclosed"}, "'device_args'"),
+                  ("out below a file", {"out": "{tmp}/a_file/r"}, "is a file, not a directory")]),
 }
 LAUNCHER_MAINS = [("system", ["--ros-args", "-p", "num_plants:=0"]),
                   ("system", ["--ros-args", "-p", "num_plants:=101"]),
@@ -246,7 +250,8 @@ def launcher_rows(name, tmp):
                {spec.name: valid.get(spec.name, valid_text(spec)).format(tmp=tmp)})
               for spec in module.OWN_PARAMETERS
               if spec.name in valid or valid_text(spec) is not None]
-    cases += [("bad", what, text, values) for what, values, text in combinations]
+    cases += [("bad", what, text, {k: v.format(tmp=tmp) for k, v in values.items()})
+              for what, values, text in combinations]
     rows = []
     for kind, what, expected, values in cases:
         try:

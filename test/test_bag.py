@@ -336,7 +336,7 @@ def test_recover_a_complete_bag_and_its_errors(tmp_path, capsys):
                           ([str(tmp_path / "header_only.mcap"), str(tmp_path / "o.mcap")],
                            "not an MCAP file"),
                           ([complete], "expected 2 arguments")):
-        assert recover_command.main(argv) != 0
+        assert recover_command.main(argv) == 2
         err = capsys.readouterr().err
         assert message in err and err.count("\n") == 1, err
     assert not os.path.exists(tmp_path / "o.mcap")

@@ -246,15 +246,16 @@ def test_user_mistakes_are_one_line_errors(ros_launch, tmp_path):
     damaged[len(damaged) // 3] ^= 0xFF                      # inside its one chunk
     (tmp_path / "damaged.mcap").write_bytes(bytes(damaged))
     cases = [  # (package executable, params, exit code, message)
-        ("replay", {"bag": str(tmp_path / "missing.mcap")}, 1, "no such file"),
-        ("replay", {"bag": str(tmp_path / "empty.mcap")}, 1, "is empty"),
-        ("replay", {"bag": str(tmp_path / "junk.mcap")}, 1, "not an MCAP file"),
-        ("replay", {"bag": str(tmp_path / "cut.mcap")}, 1, "is cut off"),
-        ("replay", {"bag": str(tmp_path / "damaged.mcap")}, 1,
+        ("replay", {"bag": str(tmp_path / "missing.mcap")}, 2, "no such file"),
+        ("replay", {"bag": str(tmp_path / "empty.mcap")}, 2, "is empty"),
+        ("replay", {"bag": str(tmp_path / "junk.mcap")}, 2, "not an MCAP file"),
+        ("replay", {"bag": str(tmp_path / "cut.mcap")}, 2, "is cut off"),
+        ("replay", {"bag": str(tmp_path / "damaged.mcap")}, 2,
          "is damaged: 240 messages logged 1.000–1.398 s (bytes "),
         ("replay", {"bag": str(tmp_path / "whole.mcap"), "topics": "/nothing"}, 1,
          "no messages on /nothing"),
         ("record", {"out": str(tmp_path / "taken.mcap")}, 2, "exists"),
+        ("record", {"out": str(tmp_path / "taken.mcap" / "x.mcap")}, 2, "is a file, not a"),
         ("record", {"out": str(tmp_path / "x.mcap"), "compression": "lz5"}, 2,
          "valid values: none, zstd"),
     ]

@@ -181,6 +181,14 @@ def test_a_grid_listing_a_cell_twice_is_refused(tmp_path):
     assert error == f"experiment: error: {tmp_path / 'grid.yaml'}: seeds lists 0 more than once"
 
 
+def test_a_grid_whose_out_cannot_be_written_is_refused_at_load(tmp_path):
+    (tmp_path / "a_file").write_text("x")
+    error = _refused_grid(tmp_path, "out: grid", "out: a_file/grid")
+    assert error == (f"experiment: error: {tmp_path / 'grid.yaml'}: out "
+                     f"{tmp_path / 'a_file' / 'grid'}: {tmp_path / 'a_file'} is a file, not a "
+                     "directory")
+
+
 def test_a_budget_in_episodes_gives_each_algorithm_its_epochs(tmp_path):
     grid = tmp_path / "grid.yaml"
     grid.write_text("out: g\nalgorithms: [trpo, ppo, dqn]\ntasks: [CartpoleStabShort-v0]\n"

@@ -39,6 +39,7 @@ import time
 from cartpole_sim import tasks
 from cartpole_sim.ros_common.launch import ros2_command, start_child
 from cartpole_sim.ros_common.params import ParameterError, StartupError
+from cartpole_sim.ros_common.paths import output_problem
 from rl_agent import config as configs
 from rl_agent.analysis.report import load_run, write_report
 from rl_agent.algorithms.registry import ON_POLICY
@@ -116,6 +117,9 @@ def load_grid(path):
             raise GridError(f"{path}: config of {algo} must be a mapping of config keys, e.g. "
                             f"config: {{{algo}: {{gamma: 0.99}}}}")
     grid["out"] = os.path.join(os.path.dirname(os.path.abspath(path)), grid["out"])
+    problem = output_problem(grid["out"])
+    if problem:
+        raise GridError(f"{path}: out {grid['out']}: {problem}")
     check_cells(grid, path)
     return grid
 
@@ -306,16 +310,27 @@ class Grid:
         return [n for n, s in self.status.items() if s == "failed"]
 
     def _work(self, name, params):
-        outcome = self.run_one(name, params)
+        try:
+            outcome = self.run_one(name, params)
+        except OSError as error:       # its log or directory cannot be written
+            print(f"experiment: {name}: {error}", file=self.stream, flush=True)
+            outcome = "failed"
         with self.lock:
             self.status[name] = outcome
             self.show()
 
 
+USAGE = "usage: ros2 run rl_agent experiment GRID.yaml"
+
+
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
+    if argv in (["-h"], ["--help"]):
+        print(USAGE + "\n" + __doc__)
+        return 0
     if len(argv) != 1 or argv[0].startswith("-"):
-        print("usage: ros2 run rl_agent experiment GRID.yaml\n" + __doc__, file=sys.stderr)
+        print(f"{USAGE}\nexperiment: error: expected one grid file, got "
+              f"{' '.join(argv) or 'nothing'} (--help says more)", file=sys.stderr)
         return 2
     try:
         grid = load_grid(argv[0])

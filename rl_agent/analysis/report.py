@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cartpole_sim import tasks
+from cartpole_sim.ros_common.paths import output_problem
 from rl_agent.run_dir import RunDir
 from rl_agent.run_files import RunDirError, description_problem
 
@@ -300,6 +301,11 @@ def main(argv=None):
     parser.add_argument("inputs", nargs="+", help="run directories or .mcap bags")
     parser.add_argument("--out", default="report", help="output directory (default: report)")
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    problem = output_problem(args.out)
+    if problem:
+        print(f"report: error: --out {args.out}: {problem}; choose another directory",
+              file=sys.stderr)
+        return 2
     try:
         runs = [load_run(path) for path in args.inputs]
         path = write_report(runs, args.out)

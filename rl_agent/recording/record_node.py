@@ -21,6 +21,7 @@ from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 from cartpole_sim.ros_common.environment import add_profiles
 from cartpole_sim.ros_common.params import (ParameterError, ParamSpec, StartupError,
                                             declare_parameters, parameter_help)
+from cartpole_sim.ros_common.paths import output_problem
 from cartpole_sim.ros_common.process import make_executor, run_node
 from rl_agent.metrics import EPOCH_FIELDS
 from rl_agent.recording.definitions import header_stamp_ns, starts_with_header
@@ -100,6 +101,9 @@ class RecordNode(Node):
                 "record_%Y_%m_%d-%H_%M_%S.mcap")
             self.metadata_path = values["metadata"] and os.path.abspath(values["metadata"])
             run_description = self._read_metadata_file() if self.metadata_path else None
+            problem = output_problem(out, "file")
+            if problem:
+                raise StartupError(f"parameter 'out': {out}: {problem}; choose another path")
             if os.path.dirname(out):
                 os.makedirs(os.path.dirname(out), exist_ok=True)
             try:

@@ -25,8 +25,8 @@ def main(argv=None):
     source, destination = argv
     try:
         report = recover(source, destination)
-    except BagError as error:
-        return fail("recover", str(error), 1)
+    except BagError as error:        # a missing, foreign or unreadable source, OUT taken
+        return fail("recover", str(error), 2)
     except OSError as error:
         return fail("recover", f"{error.filename or destination}: {error.strerror}", 1)
     print(f"recover: {source}: {report}; wrote {destination}", flush=True)

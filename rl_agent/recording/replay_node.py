@@ -15,7 +15,7 @@ from rclpy.duration import Duration
 from rclpy.qos import ReliabilityPolicy
 
 from cartpole_sim.ros_common.params import (PARTICIPANTS_MAX, TIMEOUT_MAX, ParameterError,
-                                            ParamSpec, declare_parameters)
+                                            ParamSpec, StartupError, declare_parameters)
 from cartpole_sim.ros_common.process import JobError, run_job
 from rl_agent.recording.format import MESSAGE_ENCODING, BagError
 from rl_agent.recording.reader import BagReader
@@ -130,15 +130,15 @@ def replay(node, executor):
         selection = TopicFilter(names, params["regex"])
     except ValueError as error:
         raise ParameterError(f"invalid value for parameter 'regex': {error}") from None
-    try:
+    try:        # a missing, foreign or damaged bag: the user's input (exit 2)
         reader = BagReader(params["bag"])
     except BagError as error:
-        raise JobError(str(error)) from None
+        raise StartupError(str(error)) from None
     with reader:
         try:
             reader.require_sound()
         except BagError as error:
-            raise JobError(str(error)) from None
+            raise StartupError(str(error)) from None
         player = Player(node, reader, selection, params["timeout"])
         player.wait_for_subscribers(params["wait_for_subscribers"], executor)
         rate = params["rate"]
