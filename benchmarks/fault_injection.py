@@ -220,6 +220,8 @@ def trial(kind, signame, workdir, stop_limit, rng):
         record["exit_status"] = code
         record["stop_seconds"] = round(time.monotonic() - faulted, 2)
         output = first.output()
+        if "Traceback" in output:
+            record["problems"].append("a traceback in the output")
         lines = STATUS.findall(output)
         record["line"] = lines[-1] if lines else ""
         record["restarted"] = "starting it again" in output
@@ -267,6 +269,8 @@ def resume(out, workdir, record):
     record["resume_status"] = resumed
     if resumed != 0:
         record["problems"].append(f"resume: exit {resumed}: {second.output()[-400:]}")
+    if "Traceback" in second.output():
+        record["problems"].append("resume: a traceback in the output")
     if second.left_over():
         record["problems"].append("resume left processes running")
 
@@ -298,7 +302,8 @@ def summarise(trials):
         stops = sorted(t["stop_seconds"] for t in group if "stop_seconds" in t)
         rows.append({
             "kind": kind, "signal": signame, "trials": len(group),
-            "ok": sum(not t["problems"] for t in group),
+            "ok": sum(not t["problems"] and "skipped" not in t for t in group),
+            "skipped": sum("skipped" in t for t in group),
             "survived": sum(bool(t.get("survived")) for t in group),
             "restarted": sum(bool(t.get("restarted")) for t in group),
             "median_stop_s": stops[len(stops) // 2] if stops else None,

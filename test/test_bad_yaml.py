@@ -243,3 +243,40 @@ def test_bad_files_reach_the_user_as_one_line_and_exit_2(ros_launch, tmp_path):
                                " must be a number in (0, 1] (got -1.0)")
     assert errors["grid"].startswith(f"experiment: error: {bad_grid}: seeds: invalid value -3")
     assert not runs.exists() and not (tmp_path / "grid").exists()
+
+
+def _bound_cases(spec):
+    """(value, within its range) at each end of a numeric key's range, exactly and one
+    step beyond (for a list key: one element so), generated from the schema."""
+    if spec.minimum is None or spec.choices:
+        return []
+    step = 1 if spec.element == "int" else max(1e-6, 1e-6 * abs(spec.maximum))
+    cases = [(spec.minimum, not spec.exclusive_minimum), (spec.minimum - step, False),
+             (spec.maximum, not spec.exclusive_maximum), (spec.maximum + step, False)]
+    kind = int if spec.element == "int" else float
+    cases = [(kind(value), valid) for value, valid in cases]
+    if spec.length:
+        fewest = spec.length[0]
+        return [([value] * fewest, valid) for value, valid in cases]
+    return cases
+
+
+def test_every_numeric_config_key_is_refused_beyond_its_bounds_and_named():
+    # generated from configs.SCHEMA: each bound, and one step beyond it, for every
+    # algorithm that reads the key, over its thesis config
+    checked = 0
+    for key, spec in configs.SCHEMA.items():
+        for algo in spec.algorithms:
+            base = configs.load(configs.DEFAULT_CONFIGS[algo])
+            for value, valid in _bound_cases(spec):
+                checked += 1
+                try:
+                    configs.override(base, {key: value})
+                except configs.ConfigError as error:
+                    # beyond the range: refused naming the key (a value within it may
+                    # still meet a rule between keys, e.g. action_space low < high)
+                    assert "\n" not in str(error) and (valid or f"'{key}'" in str(error)), \
+                        (key, value, str(error))
+                    continue
+                assert valid, f"{algo}: {key} = {value!r} was accepted"
+    assert checked > 150
