@@ -14,6 +14,7 @@ sent one at a time; such bursts come from a writer of their own, in the flood.""
 import math
 import re
 import struct
+import time
 
 import numpy as np
 import pytest
@@ -490,4 +491,50 @@ def test_the_train_nodes_plants_refuse_and_count_states_that_are_no_cart_pole(ro
     assert plants._pending[0] == [(0.1, 0.2, 0.3, 0.4)]
     counts = plants._refusals[0].counts
     assert sum(counts.values()) == len(bad) and counts[MALFORMED_CDR] >= len(truncations(good))
+    plants.destroy()
+
+
+def test_the_train_nodes_plants_refuse_bad_states_published_over_dds_and_a_flood(ros_node):
+    """The same over DDS: raw samples published on a plant's joint_states (truncations,
+    garbage, huge claimed sizes, a stamp off the grid), then a flood of 10 × the plant's
+    500 Hz for 2 s: each delivered sample refused and counted, no allocation driven by a
+    claimed size, the next good state taken."""
+    import resource
+
+    from cartpole_sim.plant_client import RemotePlants
+    rt = ros_node("train", namespace="/")
+    plants = RemotePlants(rt.node, rt.executor, ["/vandalised"])
+    vandal = ros_node("vandal", namespace="/")
+    publisher = vandal.node.create_publisher(JointState, "/vandalised/joint_states",
+                                             contract.STATE_QOS)
+    rt.wait_for_subscribers(publisher)
+    good = serialize_message(contract.make_joint_state(7, (0.1, 0.2, 0.3, 0.4), 1.0))
+    off_grid = contract.make_joint_state(8, (0.0,) * 4, 0.0)
+    off_grid.header.stamp.nanosec += 1000
+    bad = truncations(good) + garbage(20) + HUGE_CLAIMS + [serialize_message(off_grid)]
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    for sample in bad:
+        publisher.publish(sample)
+    publisher.publish(good)
+    rt.spin_until(lambda: plants._collect(0, 1), message="the good state")
+    assert plants._pending[0] == [(0.1, 0.2, 0.3, 0.4)]
+    refused = sum(plants._refusals[0].counts.values())
+    assert refused >= len(bad) - 4, plants._refusals[0].counts   # DDS may drop a few
+    # a flood at 10 × 500 Hz for 2 s, paced, malformed throughout
+    start, sent = time.monotonic(), 0
+    while sent < 10_000:
+        if sent < (time.monotonic() - start) * 5000:
+            publisher.publish(bad[sent % len(bad)])
+            sent += 1
+        rt.executor.spin_once(timeout_sec=0)
+        plants._collect(0, 2)
+    rate = sent / (time.monotonic() - start)
+    publisher.publish(serialize_message(contract.make_joint_state(9, (0.5,) * 4, 0.0)))
+    rt.spin_until(lambda: plants._collect(0, 2), message="the state after the flood")
+    assert plants._pending[0][-1] == (0.5,) * 4
+    assert rate > 4000, rate
+    flood = sum(plants._refusals[0].counts.values()) - refused
+    assert flood >= 0.5 * sent, (flood, sent)          # keep-last may drop some, none crash
+    grew_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before
+    assert grew_kb < RSS_GROWTH_LIMIT_KB, grew_kb
     plants.destroy()
