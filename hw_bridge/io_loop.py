@@ -6,7 +6,7 @@ newest one's voltage (one command per read, never more commands than samples; th
 samples of a read count as drops), and hand every state to a :class:`StateSink`, each
 with the voltage in force at it. Plant time k counts device samples since the first
 connection; after a reconnection it goes on from the last k plus the silent time, so
-drops and outages show as gaps and time never goes back.
+an outage shows as a gap and time never goes back.
 
 The loop sends 0 V on every way out: :meth:`DeviceLoop.stop`, a link failure, an
 exception of its own (it then reconnects with back-off, the calibration void, the
