@@ -30,7 +30,7 @@ import torch
 
 from rl_agent.recording.format import first_line
 from rl_agent.run_files import (RunDirError, description_problem, load_checkpoint_file,
-                                read_row, shown)
+                                metrics_line, read_row, shown)
 
 
 IDENTITY_KEYS = ("algo", "task", "config", "seed", "intrinsic")   # what makes two runs one
@@ -165,7 +165,7 @@ class RunDir:
     # -- metrics --------------------------------------------------------------------------
     def append_metrics(self, row):
         with open(self.metrics_file, "a", encoding="utf-8") as handle:
-            handle.write(json.dumps(row) + "\n")
+            handle.write(metrics_line(row))
             handle.flush()
             os.fsync(handle.fileno())
 
@@ -225,7 +225,7 @@ class RunDir:
                 os.fsync(handle.fileno())
         if os.path.exists(self.metrics_file) or by_epoch:
             _atomic_write(self.metrics_file, lambda h: h.write(
-                "".join(json.dumps(by_epoch[e]) + "\n" for e in sorted(by_epoch)).encode()))
+                "".join(metrics_line(by_epoch[e]) for e in sorted(by_epoch)).encode()))
         return len(damaged), [e for e in range(1, epochs + 1) if e not in by_epoch]
 
 

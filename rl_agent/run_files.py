@@ -167,24 +167,40 @@ def checkpoint_problem(state, like=None):
     return None if like is None else _like_problem(state["agent"], like, "agent")
 
 
+def metrics_line(row):
+    """A metrics row as a line of metrics.jsonl (and of a checkpoint's ``rows``)."""
+    return json.dumps(row) + "\n"
+
+
 def checkpoint_rows(state):
-    """The metrics rows a checkpoint holds (``rows``; an older version's ``row``), [] if
-    none."""
-    if state.get("rows") is not None:
-        return state["rows"]
-    return [] if state.get("row") is None else [state["row"]]
+    """The metrics rows a checkpoint holds: ``rows``, the lines of metrics.jsonl of
+    epochs 1…k as text (an older version kept epoch k's row alone, as ``row``); [] if
+    none. ValueError saying which is not a metrics row."""
+    text = state.get("rows")
+    if text is None:
+        rows = [] if state.get("row") is None else [state["row"]]
+        problem = next((p for p in map(_metrics_row_problem, rows) if p), None)
+        if problem:
+            raise ValueError(f"'row' is not a metrics row ({problem})")
+        return rows
+    if not isinstance(text, str):
+        raise ValueError(f"'rows' is {shown(text)}, not text")
+    rows = []
+    for number, line in enumerate(text.splitlines(), start=1):
+        row, why = read_row(line)
+        if row is None:
+            raise ValueError(f"line {number} of 'rows' is not a metrics row ({why})")
+        rows.append(row)
+    return rows
 
 
 def _rows_problem(state):
     """Why the checkpoint's metrics rows are not rows of epochs rising to its own, or
     None."""
-    rows = checkpoint_rows(state)
-    if not isinstance(rows, list):
-        return f"'rows' is {shown(rows)}, not a list"
-    for row in rows:
-        problem = _metrics_row_problem(row)
-        if problem is not None:
-            return f"a metrics row of it is not one ({problem})"
+    try:
+        rows = checkpoint_rows(state)
+    except ValueError as error:
+        return str(error)
     epochs = [row["epoch"] for row in rows]
     if epochs and (epochs[-1] != state["epoch"] or epochs != sorted(set(epochs))):
         return f"its metrics rows are not of epochs rising to {state['epoch']}"

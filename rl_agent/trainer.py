@@ -14,7 +14,7 @@ from rl_agent.algorithms.rollout import collect_episodes
 from rl_agent.finite import NonFiniteError, require_finite_state, require_finite_statistics
 from rl_agent.intrinsic import IntrinsicSource
 from rl_agent.metrics import epoch_row
-from rl_agent.run_files import RunDirError, checkpoint_problem, checkpoint_rows
+from rl_agent.run_files import RunDirError, checkpoint_problem, checkpoint_rows, metrics_line
 
 
 @dataclass
@@ -95,7 +95,7 @@ class Trainer:
         self.epoch = 0
         self.total_samples = 0
         self.wall_time = 0.0
-        self.history = []       # the metrics rows of the epochs so far (in the checkpoint)
+        self.history = ""       # metrics.jsonl's lines of the epochs so far (in the checkpoint)
 
     def resume(self):
         """Load the run directory's checkpoint, if any; returns the epoch to start at."""
@@ -121,7 +121,7 @@ class Trainer:
         if state.get("env_random_state") is not None:
             self.env.set_random_state(state["env_random_state"])
         self._repair_metrics(self.epoch, checkpoint_rows(state))
-        self.history = self.run_dir.read_metrics()
+        self.history = "".join(map(metrics_line, self.run_dir.read_metrics()))
         self.progress(f"resuming {self.run_dir.path} after epoch {self.epoch} "
                       f"({self.total_samples} samples)")
         return self.epoch
@@ -143,7 +143,7 @@ class Trainer:
         state = self.agent.state_dict()
         require_finite_statistics("its metrics", row)
         require_finite_state("the agent's state", state)
-        history = self.history + [row]
+        history = self.history + metrics_line(row)
         self.run_dir.save_checkpoint({
             "agent": state, "epoch": self.epoch,
             "total_samples": self.total_samples, "wall_time": self.wall_time,

@@ -203,10 +203,14 @@ def _checkpoint_edits(state):
         ("weight nan", edited(lambda s: s["agent"]["policy"][weight].fill_(float("nan")))),
         ("weight a list", edited(lambda s: s["agent"]["policy"].update({weight: [0.0]}))),
         ("generator a float", edited(lambda s: s["agent"].update(generator=torch.zeros(3)))),
-        ("row of another epoch", edited(lambda s: s["rows"][-1].update(epoch=1))),
-        ("row with a string", edited(lambda s: s["rows"][0].update(return_mean="high"))),
+        ("row of another epoch", edited(lambda s: s.update(
+            rows=s["rows"].replace('"epoch": 2', '"epoch": 1')))),
+        ("row with a string", edited(lambda s: s.update(
+            rows=s["rows"].replace('"return_mean": ', '"return_mean": "high", "x": ', 1)))),
         ("rows a dict", edited(lambda s: s.update(rows={"epoch": 2}))),
-        ("rows out of order", edited(lambda s: s["rows"].reverse())),
+        ("rows out of order", edited(lambda s: s.update(
+            rows="".join(reversed(s["rows"].splitlines(keepends=True)))))),
+        ("rows cut in a line", edited(lambda s: s.update(rows=s["rows"][:-9]))),
         ("random state a string", edited(lambda s: s.update(env_random_state="x"))),
         ("random state of another generator", edited(lambda s: s.update(
             env_random_state=[{"bit_generator": "MT19937", "state": {}}]))),
