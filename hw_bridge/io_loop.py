@@ -303,6 +303,7 @@ class DeviceLoop:
             try:
                 self._connect_checked()
             except LinkError as error:
+                self._fail_request(f"reset aborted: link: {error}")   # asked meanwhile
                 backoff = min(2 * backoff, BACKOFF_MAX)
                 self.sink.report("error" if isinstance(error, RateRefused) else "warning",
                                  f"reconnecting: {error}; next try in {backoff:g} s")

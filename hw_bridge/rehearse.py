@@ -29,9 +29,10 @@ from cartpole_sim.controller_node import CARTPOLE_TASKS
 from cartpole_sim.ros_common.domains import isolate as isolate_domain
 from cartpole_sim.ros_common.launch import (ProcessGroup, UsageError, parse_launch_parameters,
                                             ros2_command)
-from cartpole_sim.ros_common.paths import output_problem
 from cartpole_sim.ros_common.params import (EPISODES_MAX, ParameterError, ParamSpec,
                                             check_texts, launcher_usage, refuse_unknown)
+from cartpole_sim.ros_common.paths import output_problem
+from cartpole_sim.ros_common.process import fail, security_refusal
 from hw_bridge.safety import DEFAULT_MAX_VOLTAGE, VOLTAGE_CEILING
 
 CONTROLLER_TASK = "CartpoleSwingShort-v0"
@@ -176,6 +177,8 @@ def main(argv=None):
     if argv[:1] in (["-h"], ["--help"]):
         print(USAGE + "\n" + __doc__)
         return 0
+    if security_refusal():      # its children would refuse; say it once, before any starts
+        return fail("rehearse", security_refusal())
     port = free_port()
     try:
         task, isolate, processes = plan(parse_launch_parameters(argv), port)

@@ -88,6 +88,7 @@ class RunModels:
         if not isinstance(state, dict):
             raise ProtocolError(f"the state is a {type(state).__name__}, not a model's "
                                 "state dict", "state")
+        if run not in self.pending and len(self.pending) >= self.max_runs:
+            raise ProtocolError(f"run {run}: {self.max_runs} states wait for their runs' "
+                                "first batch already", "capacity")
         self.pending[run] = state
-        while len(self.pending) > self.max_runs:
-            self.pending.pop(next(iter(self.pending)))

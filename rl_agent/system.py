@@ -28,7 +28,7 @@ from cartpole_sim.ros_common.launch import (ProcessGroup, UsageError, parse_laun
                                             ros2_command)
 from cartpole_sim.ros_common.params import (PARTICIPANTS_MAX, ParameterError, ParamSpec,
                                             check_texts, launcher_usage)
-from cartpole_sim.ros_common.process import Interrupted, raise_interrupted
+from cartpole_sim.ros_common.process import Interrupted, fail, raise_interrupted, security_refusal
 from rl_agent.metrics import default_run_dir
 from rl_agent.recording.topics import recorder_command
 
@@ -99,6 +99,8 @@ def main(argv=None):
     if argv[:1] in (["-h"], ["--help"]):
         print(USAGE + "\n" + __doc__)
         return 0
+    if security_refusal():      # its children would refuse; say it once, before any starts
+        return fail("system", security_refusal())
     try:
         processes, isolate = commands(parse_launch_parameters(argv))
     except UsageError as error:

@@ -275,8 +275,10 @@ def test_every_numeric_config_key_is_refused_beyond_its_bounds_and_named():
                 except configs.ConfigError as error:
                     # beyond the range: refused naming the key (a value within it may
                     # still meet a rule between keys, e.g. action_space low < high)
-                    assert "\n" not in str(error) and (valid or f"'{key}'" in str(error)), \
-                        (key, value, str(error))
+                    assert "\n" not in str(error) and (
+                        f"key '{key}' must be" in str(error) if not valid
+                        else f"key '{key}' must be {spec.valid_values()}" not in str(error)), \
+                        (key, value, valid, str(error))
                     continue
                 assert valid, f"{algo}: {key} = {value!r} was accepted"
     assert checked > 150

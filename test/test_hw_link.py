@@ -303,7 +303,11 @@ def test_a_reconnection_to_another_server_build_is_refused():
         level, text = next(r for r in sink.reports if "250 Hz build" in r[1])
         assert level == "error" and text.startswith("reconnecting: model: the server sends ")
         published = len(sink.states)
-        time.sleep(0.5)
+        for _ in range(3):    # a reset asked while the loop reconnects is answered at once
+            started = time.monotonic()
+            success, message = loop.reset("hanging")
+            assert not success and time.monotonic() - started < 5.0, message
+            assert "link" in message, message
         assert len(sink.states) == published      # nothing from a refused server
         assert loop.safety.status()[0].value == "fault"
     finally:

@@ -224,8 +224,9 @@ def test_a_state_is_set_only_before_a_runs_first_batch_and_only_if_it_fits():
         torch.save(value, buffer)
         return buffer.getvalue()
 
-    runs = RunModels("prediction_error")
+    runs = RunModels("prediction_error", max_runs=4)
     live = runs.model(_run_batch(1))
+    _rewards(live, _run_batch(1))                  # it has learnt: its state is its own
     trained = runs.get(1)
     for run, data, why in (
             (1, trained, "has a model already"),            # a foreign set of a live run
@@ -241,11 +242,21 @@ def test_a_state_is_set_only_before_a_runs_first_batch_and_only_if_it_fits():
     with pytest.raises(ProtocolError, match="its saved state does not fit the model"):
         runs.model(_run_batch(4))
     assert 4 not in runs.models
-    # a fitting state: the model of a resumed run starts from it
+    # a fitting state: the model of a resumed run starts from it (not from a fresh one)
     runs.set(5, trained)
     resumed, original = runs.model(_run_batch(5)), runs.model(_run_batch(1))
     batch = _run_batch(6)
-    np.testing.assert_array_equal(_rewards(resumed, batch)[0], _rewards(original, batch)[0])
+    fresh = IntrinsicRewarder("prediction_error", 4, 1, seed=3)
+    fresh_rewards = _rewards(fresh, batch)[0]
+    resumed_rewards = _rewards(resumed, batch)[0]
+    np.testing.assert_array_equal(resumed_rewards, _rewards(original, batch)[0])
+    assert not np.array_equal(resumed_rewards, fresh_rewards)
+    # states waiting for their runs' first batch are bounded, and none is dropped for another
+    for run in (10, 11, 12, 13):
+        runs.set(run, trained)
+    with pytest.raises(ProtocolError, match="4 states wait for their runs' first batch"):
+        runs.set(14, trained)
+    assert set(runs.pending) == {10, 11, 12, 13}
 
 
 def test_fused_adam_refuses_a_state_of_other_shapes():

@@ -215,9 +215,12 @@ def test_dds_security_asked_of_these_wheels_is_one_line_and_exit_2(ros_env, stra
     env = dict(ros_env, ROS_SECURITY_ENABLE="true")
     if strategy:
         env["ROS_SECURITY_STRATEGY"] = strategy
-    result = subprocess.run([str(ROS2), "run", "cartpole_sim", "sim"], env=env,
-                            capture_output=True, text=True, timeout=120)
-    assert result.returncode == 2, result
-    assert result.stderr == ("sim: error: ROS_SECURITY_ENABLE=true asks for DDS security: "
-                             "these wheels' Fast DDS is built without DDS security "
-                             "(docs/reliability.md); unset ROS_SECURITY_ENABLE\n")
+    for package, program in (("cartpole_sim", "sim"), ("rl_agent", "system"),
+                             ("hw_bridge", "rehearse")):
+        result = subprocess.run([str(ROS2), "run", package, program], env=env,
+                                capture_output=True, text=True, timeout=120)
+        assert result.returncode == 2, result
+        assert result.stderr == (f"{program}: error: ROS_SECURITY_ENABLE=true asks for DDS "
+                                 "security: these wheels' Fast DDS is built without DDS "
+                                 "security (docs/reliability.md); unset "
+                                 "ROS_SECURITY_ENABLE\n")

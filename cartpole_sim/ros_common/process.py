@@ -85,8 +85,9 @@ def init_rclpy(args):
     init so that the one line from :func:`run_node` is all a user sees."""
     import rclpy
     from rclpy.signals import SignalHandlerOptions
-    if security_asked():   # refused before rcl, whose Permissive default would go on without
-        raise StartupError(f"ROS_SECURITY_ENABLE=true asks for DDS security: {NO_SECURITY}")
+    refusal = security_refusal()   # before rcl, whose Permissive default goes on without
+    if refusal:
+        raise StartupError(refusal)
     sys.stderr.flush()
     saved = os.dup(2)
     with tempfile.TemporaryFile(mode="w+b") as captured:
@@ -114,9 +115,12 @@ NO_SECURITY = ("these wheels' Fast DDS is built without DDS security (docs/relia
                "unset ROS_SECURITY_ENABLE")
 
 
-def security_asked():
-    """Whether the environment asks for DDS security (SROS2)."""
-    return os.environ.get("ROS_SECURITY_ENABLE", "").lower() == "true"
+def security_refusal():
+    """Why this process cannot start when the environment asks for DDS security (SROS2:
+    ``ROS_SECURITY_ENABLE=true``), else None."""
+    if os.environ.get("ROS_SECURITY_ENABLE", "").lower() != "true":
+        return None
+    return f"ROS_SECURITY_ENABLE=true asks for DDS security: {NO_SECURITY}"
 
 
 def fail(program, message, code=2):

@@ -271,14 +271,19 @@ class Grid:
                 process = start_child(train_command(params), stdout=subprocess.PIPE,
                                       stderr=log, text=True)
                 self.processes.append(process)
-                for line in process.stdout:
-                    log.write(line)
-                    match = EPOCH_LINE.match(line)
-                    if match:
-                        with self.lock:
-                            self.epoch[name] = int(match.group(1))
-                            self.show()
-                process.wait()
+                try:
+                    for line in process.stdout:
+                        log.write(line)
+                        match = EPOCH_LINE.match(line)
+                        if match:
+                            with self.lock:
+                                self.epoch[name] = int(match.group(1))
+                                self.show()
+                except OSError:         # the log cannot be written: the run stops too
+                    process.terminate()
+                    raise
+                finally:
+                    process.wait()
             if process.returncode == 0 and finished(params):
                 return "done"
         return "failed"

@@ -135,23 +135,24 @@ class RecordScan:
         self.size = os.path.getsize(self.path)
 
     def __iter__(self):
-        orphans = []                    # (byte offset of its chunk, log time) per message
+        orphans = []          # (bytes start, end of the record or chunk, log time) each
         channels = set()
-        for record, pos in self._records():
+        for record, start, end in self._records():
             if isinstance(record, Channel):
                 channels.add(record.id)
             elif isinstance(record, Message) and record.channel_id not in channels:
-                orphans.append((pos, record.log_time))
+                orphans.append((start, end, record.log_time))
                 continue
             yield record
         if orphans:
-            times = [time for _, time in orphans]
-            self.lost.append(LostSpan(orphans[0][0], orphans[-1][0],
+            times = [time for _, _, time in orphans]
+            self.lost.append(LostSpan(orphans[0][0], orphans[-1][1],
                                       "their channel's definition was lost",
                                       len(orphans), min(times), max(times)))
 
     def _records(self):
-        """(record, byte offset of it or of its chunk) in file order."""
+        """(record, start, end): each record in file order with the bytes of it (of its
+        chunk, for a chunk's records)."""
         with open(self.path, "rb") as handle, \
                 mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ) as data:
             if data[:len(MCAP_MAGIC)] != MCAP_MAGIC:
@@ -188,9 +189,9 @@ class RecordScan:
                         self.compression = record.compression or "none"
                         first_chunk = False
                     for inner in breakup_chunk(record, validate_crc=True):
-                        yield inner, start
+                        yield inner, start, pos
                 elif record is not None:
-                    yield record, start
+                    yield record, start, pos
 
 
 def flushed_messages(path):

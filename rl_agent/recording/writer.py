@@ -53,8 +53,10 @@ class BagWriter:
                            "(a bag is never overwritten)") from None
         except OSError as error:
             raise BagError(f"cannot create {self.path}: {error.strerror}") from None
+        # enable_data_crcs stays off (the default): add_channel writes records into the
+        # file beside the Writer, which a data-section CRC would not count
         self._mcap = Writer(self._file, chunk_size=chunk_size,
-                            compression=COMPRESSIONS[compression])
+                            compression=COMPRESSIONS[compression], enable_data_crcs=False)
         self._mcap.start(profile=profile, library=LIBRARY)
         self._file.flush()                      # the file is an MCAP prefix from the start
         self._schemas = {}                      # (name, encoding, data) -> schema id
