@@ -21,9 +21,11 @@ serialized state) that the run's model starts from; replies are ``state …`` or
 ``error …: <why>``.
 """
 import array
+import io
 import math
 
 import numpy as np
+import torch
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, UInt8MultiArray
 
 from cartpole_sim.ros_common.refusals import NON_FINITE
@@ -196,6 +198,27 @@ def unpack_state_request(msg):
     if kind not in STATE_KINDS:
         raise ProtocolError(f"unknown state request {kind!r}", "label")
     return kind, run, request, bytes(msg.data)
+
+
+def pack_state(state):
+    """The payload of a model state (``torch.save`` of its state dict)."""
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    return buffer.getvalue()
+
+
+def unpack_state(payload):
+    """The state dict of a payload; ProtocolError (reason ``state``) when it is torn,
+    foreign or no state dict."""
+    try:
+        state = torch.load(io.BytesIO(payload), weights_only=True)
+    except Exception as error:  # noqa: BLE001 - a torn or foreign payload: say why
+        message = (str(error).strip() or type(error).__name__).splitlines()[0]
+        raise ProtocolError(f"unreadable state ({message})", "state") from None
+    if not isinstance(state, dict):
+        raise ProtocolError(f"the state is a {type(state).__name__}, not a model's state "
+                            "dict", "state")
+    return state
 
 
 def pack_state_reply(run_id, request_id, payload=b"", error=None):

@@ -6,14 +6,11 @@ resumed run), and answers every later batch of that run id; nothing another run 
 can drop or replace it while it is live (docs/intrinsic.md "Runs"). Every refusal is a
 :class:`protocol.ProtocolError` naming its reason.
 """
-import io
 import time
 from collections import OrderedDict
 
-import torch
-
 from intrinsic_reward.methods import IntrinsicRewarder
-from intrinsic_reward.protocol import ProtocolError
+from intrinsic_reward.protocol import ProtocolError, pack_state, unpack_state
 
 MAX_RUNS = 32          # models kept at once, one per agent run
 # A full table makes room for a new run by dropping the least recently used model only
@@ -71,23 +68,14 @@ class RunModels:
         run has neither."""
         state = self.models[run][1].state_dict() if run in self.models \
             else self.pending.get(run)
-        buffer = io.BytesIO()
-        if state is not None:
-            torch.save(state, buffer)
-        return buffer.getvalue()
+        return b"" if state is None else pack_state(state)
 
     def set(self, run, payload):
         """The serialized state the run's model starts from, before its first batch."""
-        try:
-            state = torch.load(io.BytesIO(payload), weights_only=True)
-        except Exception as error:  # noqa: BLE001 - a torn or foreign payload: say why
-            raise ProtocolError(f"unreadable state ({error})", "state") from None
+        state = unpack_state(payload)
         if run in self.models:
             raise ProtocolError(f"run {run} has a model already; a state is set before a "
                                 "run's first batch (a resumed run is a new run id)", "state")
-        if not isinstance(state, dict):
-            raise ProtocolError(f"the state is a {type(state).__name__}, not a model's "
-                                "state dict", "state")
         if run not in self.pending and len(self.pending) >= self.max_runs:
             raise ProtocolError(f"run {run}: {self.max_runs} states wait for their runs' "
                                 "first batch already", "capacity")

@@ -5,12 +5,10 @@ error; answers to other runs are skipped, and samples that are no answer at all 
 (cartpole_sim.ros_common.refusals). The node keeps this run's model under
 the run's id; its state comes into the run's checkpoint (``<agent>/intrinsic_state``) and
 goes back into the node on resume, so a resumed run continues exactly."""
-import io
 import random
 from collections import deque
 
 import numpy as np
-import torch
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
 from cartpole_sim.ros_common.names import topic_name
@@ -19,7 +17,6 @@ from cartpole_sim.ros_common.refusals import RefusalCounter, counted_subscriptio
 from cartpole_sim.ros_common.waiting import spin_until
 from intrinsic_reward import protocol
 from rl_agent.intrinsic import ScheduledSource
-from rl_agent.recording.format import first_line
 
 
 class RosIntrinsic(ScheduledSource):
@@ -105,21 +102,15 @@ class RosIntrinsic(ScheduledSource):
         if not payload:
             return {}
         try:
-            state = torch.load(io.BytesIO(payload), weights_only=True)
-        except Exception as error:  # noqa: BLE001 - a torn or foreign payload: say why
-            raise JobError("intrinsic reward node sent an unreadable model state "
-                           f"({first_line(error)})") from None
-        if not isinstance(state, dict):
-            raise JobError(f"intrinsic reward node sent a {type(state).__name__} as the "
-                           "model state, not a state dict")
-        return state
+            return protocol.unpack_state(payload)
+        except protocol.ProtocolError as error:
+            raise JobError(f"intrinsic reward node sent an unusable model state: "
+                           f"{error}") from None
 
     def load_state_dict(self, state):
         """The node's model of this run starts from ``state`` (a resumed run)."""
         if state:
-            buffer = io.BytesIO()
-            torch.save(state, buffer)
-            self._state_request("set", buffer.getvalue())
+            self._state_request("set", protocol.pack_state(state))
 
     def request(self, obs, actions, next_obs, r_ex):
         """Publish the batch now; the node answers while the agent goes on."""
